@@ -1,0 +1,58 @@
+# One entry point for users and CI. Every target creates the venv when it is missing.
+PYTHON_SYS ?= python3
+VENV       := .venv
+PY         := $(VENV)/bin/python
+STAMP      := $(VENV)/.installed
+
+METHODS       ?= dqn,dqn_gru,dqn_gru_skip
+SEEDS         ?= 0-4
+EPISODES      ?= 3000
+CHECKPOINTS   ?= 500,1000,3000
+EVAL_EPISODES ?= 100
+JOBS          ?= 2
+DATA          ?= data
+FIGURES       ?= figures
+TABLES        ?= paper_tables
+
+export MUJOCO_GL ?= egl
+export PYTHONHASHSEED = 0
+
+.PHONY: venv reproduce figures test unit smoke bench lint clean-venv
+
+venv: $(STAMP)
+
+$(STAMP): requirements.lock requirements-dev.lock pyproject.toml
+	test -x $(PY) || $(PYTHON_SYS) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.lock -r requirements-dev.lock
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+reproduce: $(STAMP)
+	$(PY) -m repro reproduce --methods $(METHODS) --seeds $(SEEDS) --episodes $(EPISODES) \
+	  --checkpoints $(CHECKPOINTS) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(DATA)
+	$(MAKE) figures
+
+figures: $(STAMP)
+	$(PY) -m repro figures --data $(DATA) --figures $(FIGURES) --tables $(TABLES)
+
+# The README's test command: unit tests, then the reduced end-to-end pipeline.
+test: $(STAMP)
+	$(PY) -m pytest -q
+	$(MAKE) smoke
+
+unit: $(STAMP)
+	$(PY) -m pytest -q
+
+smoke: $(STAMP)
+	$(PY) -m repro smoke
+
+bench: $(STAMP)
+	$(PY) -m pytest benchmarks -q --benchmark-enable -p no:cacheprovider -s
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check repro tests benchmarks
+	$(VENV)/bin/ruff format --check repro tests benchmarks
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""Agents: Q-networks, the replay memory and Algorithm 1 (``dqn.DQNAgent``)."""

@@ -1,0 +1,217 @@
+"""Algorithm 1 of the paper: DQN (optionally with a GRU and action skipping).
+
+The paper's pseudo-code, line by line, for S seeds trained in lockstep (S = 1 is one run):
+
+    1  replay memory D of capacity N          -> ``self.replays`` (one per seed)
+    2  Q with random weights                  -> ``self.online`` (+ ``self.target``)
+    3  for episode = 1, M                     -> repro.train (the loop)
+    4    s_1 = {x_1}, phi_1 = phi(s_1)        -> ``begin_episode``: the window of the last H
+                                                 observations, padded at the episode start
+    5    for t = 1, T
+    6-8    a_t = random w.p. epsilon, else     -> ``act``
+             a_{t-1} if t mod skip != 0,
+             argmax_a Q(phi_t, a) otherwise
+    9-11   execute, observe r_t, store        -> ``observe``
+    12-14  sample a minibatch, y_j, one        -> ``learn``
+           gradient step on (y_j - Q)^2
+         end of episode: epsilon decay,       -> ``end_episode``
+         (target sync per episode, option)
+
+Targets: y = r + gamma * max_a' Q_target(s', a') with no bootstrap after a collision (a true
+terminal); a time-limit truncation is not terminal and bootstraps. Each seed owns its RNG
+streams (exploration and minibatches: numpy; init and dropout: torch), replay memory,
+epsilon and counters, so a seed's run does not depend on which seeds share its batch.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from repro.agents.networks import StackedQNetwork
+from repro.agents.optim import StackedRMSprop
+from repro.agents.replay import ReplayMemory
+from repro.config import AgentConfig
+
+AGENT_STREAM = 1  # SeedSequence stream ids: each consumer of a seed gets its own stream
+TORCH_STREAM = 2
+
+
+class NonFiniteError(FloatingPointError):
+    """A loss or Q-value became NaN/inf: the run stops rather than train on garbage."""
+
+
+def seed_streams(seed: int, stream: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([seed, stream])
+
+
+class DQNAgent:
+    """Algorithm 1 for a list of seeds trained in lockstep."""
+
+    def __init__(self, config: AgentConfig, seeds: list[int], obs_dim: int, num_actions: int,
+                 device: str = "cpu"):
+        self.config, self.seeds = config, list(seeds)
+        self.obs_dim, self.num_actions = obs_dim, num_actions
+        self.device = torch.device(device)
+        s = len(self.seeds)
+        self.rngs = [np.random.default_rng(seed_streams(k, AGENT_STREAM)) for k in self.seeds]
+        self.torch_gens = [
+            torch.Generator().manual_seed(int(seed_streams(k, TORCH_STREAM).generate_state(1)[0]))
+            for k in self.seeds
+        ]
+        net_args = (config.network, obs_dim, num_actions, config.hidden, config.dropout)
+        self.online = StackedQNetwork(*net_args, self.torch_gens).to(self.device)
+        self.target = copy.deepcopy(self.online).requires_grad_(False)
+        self.optimizer = StackedRMSprop(self.online.parameters(), config.learning_rate,
+                                        config.rmsprop_rho, config.rmsprop_eps)
+        self.replays = [ReplayMemory(config.replay_capacity, obs_dim, config.history)
+                        for _ in range(s)]
+        self.epsilon = np.full(s, config.epsilon_start)
+        self.t = np.zeros(s, dtype=np.int64)  # step within the episode (0 = first)
+        self.prev_action = np.zeros(s, dtype=np.int64)
+        self.env_steps = np.zeros(s, dtype=np.int64)
+        self.updates = np.zeros(s, dtype=np.int64)
+
+    # -- acting (Algorithm 1, lines 4 and 6-8) ------------------------------------------------
+    def begin_episode(self, k: int, obs: np.ndarray) -> None:
+        self.replays[k].start_episode(obs)
+        self.t[k] = 0
+
+    @torch.no_grad()
+    def q_values(self) -> np.ndarray:
+        """Online Q-values (S, A) of every seed's current window (dropout off)."""
+        windows = np.stack([r.latest_window() for r in self.replays])[:, None]
+        q = self.online(torch.from_numpy(windows).to(self.device))[:, 0]
+        q = q.cpu().numpy()
+        if not np.isfinite(q).all():
+            bad = [self.seeds[k] for k in np.flatnonzero(~np.isfinite(q).all(axis=1))]
+            raise NonFiniteError(f"non-finite Q-values for seed(s) {bad}")
+        return q
+
+    def act(self) -> tuple[np.ndarray, np.ndarray]:
+        """Actions (S,) by the epsilon / skip rule, and max_a Q (S,) for the logs."""
+        q = self.q_values()
+        actions = np.empty(len(self.seeds), dtype=np.int64)
+        for k, rng in enumerate(self.rngs):
+            if rng.random() < self.epsilon[k]:
+                actions[k] = rng.integers(self.num_actions)
+            elif self.t[k] % self.config.action_skip != 0:
+                actions[k] = self.prev_action[k]  # action skipping: keep a_{t-1}
+            else:
+                actions[k] = int(np.argmax(q[k]))
+        return actions, q.max(axis=1)
+
+    # -- storing (lines 9-11) -----------------------------------------------------------------
+    def observe(self, k: int, action: int, reward: float, terminal: bool,
+                next_obs: np.ndarray) -> None:
+        self.replays[k].add(action, reward, terminal, next_obs)
+        self.prev_action[k] = action
+        self.t[k] += 1
+        self.env_steps[k] += 1
+        cfg = self.config
+        if cfg.target_update == "steps" and self.env_steps[k] % cfg.target_update_steps == 0:
+            self.target.copy_from(self.online, [k])
+
+    def end_episode(self, k: int) -> None:
+        cfg = self.config
+        self.epsilon[k] = max(cfg.epsilon_min, self.epsilon[k] * cfg.epsilon_decay)
+        if cfg.target_update == "per_episode":
+            self.target.copy_from(self.online, [k])
+
+    # -- learning (lines 12-14) ---------------------------------------------------------------
+    def learn(self) -> np.ndarray:
+        """One gradient step for every seed whose replay holds enough transitions.
+
+        Returns the per-seed loss (NaN for seeds that did not train this step).
+        """
+        cfg = self.config
+        s, b, h = len(self.seeds), cfg.batch_size, cfg.history
+        ready = np.array([len(r) >= cfg.learning_starts for r in self.replays])
+        losses = np.full(s, np.nan)
+        if not ready.any():
+            return losses
+        obs = np.zeros((s, b, h, self.obs_dim), dtype=np.float32)
+        next_obs = np.zeros_like(obs)
+        action = np.zeros((s, b), dtype=np.int64)
+        reward = np.zeros((s, b), dtype=np.float32)
+        terminal = np.zeros((s, b), dtype=np.float32)
+        for k in np.flatnonzero(ready):
+            obs[k], action[k], reward[k], terminal[k], next_obs[k] = self.replays[k].sample(
+                b, self.rngs[k])
+        dev = self.device
+        obs_t, next_t = torch.from_numpy(obs).to(dev), torch.from_numpy(next_obs).to(dev)
+        masks = self._dropout_masks(b)
+        with torch.no_grad():
+            next_q = self.target(next_t).max(dim=2).values
+            y = torch.from_numpy(reward).to(dev) + cfg.gamma * (
+                1.0 - torch.from_numpy(terminal).to(dev)) * next_q
+        q = self.online(obs_t, masks)
+        q_taken = q.gather(2, torch.from_numpy(action).to(dev)[..., None])[..., 0]
+        per_seed = ((q_taken - y) ** 2).mean(dim=1)  # MSE per seed (S,)
+        active = torch.from_numpy(ready).to(dev)
+        self.optimizer.zero_grad()
+        # Seeds share no parameters, so the sum's gradient is each seed's own gradient.
+        (per_seed * active).sum().backward()
+        losses_now = per_seed.detach().cpu().numpy()
+        if not np.isfinite(losses_now[ready]).all():
+            bad = [self.seeds[k] for k in np.flatnonzero(ready & ~np.isfinite(losses_now))]
+            raise NonFiniteError(f"non-finite loss for seed(s) {bad}")
+        self.optimizer.step(None if ready.all() else active)
+        self.updates[ready] += 1
+        losses[ready] = losses_now[ready]
+        return losses
+
+    def _dropout_masks(self, batch: int) -> torch.Tensor | None:
+        p = self.config.dropout
+        if self.config.network != "mlp" or p == 0.0:
+            return None
+        keep = torch.stack([torch.rand((batch, self.config.hidden), generator=g) >= p
+                            for g in self.torch_gens])
+        return (keep.to(torch.float32) / (1.0 - p)).to(self.device)
+
+    # -- seeds leaving the batch, snapshots ---------------------------------------------------
+    def keep(self, indices: list[int]) -> None:
+        """Keep only the seeds at ``indices`` (the others finished)."""
+        self.online.keep(indices)
+        self.target.keep(indices)
+        old = self.optimizer
+        self.optimizer = StackedRMSprop(self.online.parameters(), old.lr, old.rho, old.eps)
+        self.optimizer.square_avg = [v[indices].clone() for v in old.square_avg]
+        for name in ("seeds", "rngs", "torch_gens", "replays"):
+            setattr(self, name, [getattr(self, name)[i] for i in indices])
+        for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):
+            setattr(self, name, getattr(self, name)[indices])
+
+    def seed_state(self, k: int) -> tuple[dict, dict[str, np.ndarray]]:
+        """Everything seed k needs to continue: (tensors and scalars, replay arrays)."""
+        state = {
+            "seed": self.seeds[k],
+            "online": self.online.model_state(k),
+            "target": self.target.model_state(k),
+            "square_avg": self.optimizer.state_slice(k),
+            "epsilon": float(self.epsilon[k]),
+            "t": int(self.t[k]),
+            "prev_action": int(self.prev_action[k]),
+            "env_steps": int(self.env_steps[k]),
+            "updates": int(self.updates[k]),
+            "numpy_rng": self.rngs[k].bit_generator.state,
+            "torch_rng": self.torch_gens[k].get_state(),
+        }
+        return state, self.replays[k].state_dict()
+
+    def load_seed_state(self, k: int, state: dict, replay: dict[str, np.ndarray]) -> None:
+        if state["seed"] != self.seeds[k]:
+            raise ValueError(f"snapshot of seed {state['seed']} loaded into seed {self.seeds[k]}")
+        self.online.load_model_state(k, state["online"])
+        self.target.load_model_state(k, state["target"])
+        self.optimizer.load_state_slice(k, state["square_avg"])
+        self.epsilon[k] = state["epsilon"]
+        self.t[k] = state["t"]
+        self.prev_action[k] = state["prev_action"]
+        self.env_steps[k] = state["env_steps"]
+        self.updates[k] = state["updates"]
+        self.rngs[k].bit_generator.state = state["numpy_rng"]
+        self.torch_gens[k].set_state(state["torch_rng"])
+        self.replays[k].load_state_dict(replay)

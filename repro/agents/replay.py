@@ -1,0 +1,121 @@
+"""Replay memory that stores each observation once and rebuilds H-observation windows.
+
+Rows are observations in the order they happened. A row that is followed by another row of
+the same episode is a transition: it also holds the action taken, the reward received and
+whether the next observation was terminal (a collision). The last row of an episode (its
+final observation) is stored but never sampled as a transition. ``step`` is the row's index
+within its episode, so a window never crosses an episode start: older slots are padded with
+the episode's first observation.
+
+Storage is a ring of ``capacity`` rows indexed by an absolute counter; a row is sampleable
+while it, its whole window and its successor are still in the ring.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ReplayMemory:
+    def __init__(self, capacity: int, obs_dim: int, history: int):
+        if capacity < 2 or history < 1:
+            raise ValueError(f"capacity must be >= 2 and history >= 1, got {capacity}, {history}")
+        self.capacity, self.obs_dim, self.history = capacity, obs_dim, history
+        # np.zeros maps pages lazily: a large, mostly unused capacity costs no memory.
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.action = np.zeros(capacity, dtype=np.int64)
+        self.reward = np.zeros(capacity, dtype=np.float32)
+        self.terminal = np.zeros(capacity, dtype=np.bool_)
+        self.is_transition = np.zeros(capacity, dtype=np.bool_)
+        self.step = np.zeros(capacity, dtype=np.int64)
+        self.rows = 0  # absolute count of rows ever written
+        self.transitions = 0  # transitions currently stored
+        self._offsets = np.arange(history - 1, -1, -1)  # H-1, ..., 0
+
+    def __len__(self) -> int:
+        return self.transitions
+
+    def _write_row(self, obs: np.ndarray, step: int) -> None:
+        slot = self.rows % self.capacity
+        if self.rows >= self.capacity and self.is_transition[slot]:
+            self.transitions -= 1  # the oldest transition is overwritten
+        self.obs[slot] = obs
+        self.step[slot] = step
+        self.is_transition[slot] = False
+        self.terminal[slot] = False
+        self.rows += 1
+
+    def start_episode(self, obs: np.ndarray) -> None:
+        """Store an episode's first observation."""
+        self._write_row(obs, 0)
+
+    def add(self, action: int, reward: float, terminal: bool, next_obs: np.ndarray) -> None:
+        """Complete the newest row's transition and store the next observation."""
+        if self.rows == 0:
+            raise RuntimeError("add() before start_episode()")
+        slot = (self.rows - 1) % self.capacity
+        if self.is_transition[slot]:
+            raise RuntimeError("add() after the episode's last observation; call start_episode")
+        self.action[slot] = action
+        self.reward[slot] = reward
+        self.terminal[slot] = terminal
+        self.is_transition[slot] = True
+        self.transitions += 1
+        self._write_row(next_obs, int(self.step[slot]) + 1)
+
+    def _window_slots(self, rows: np.ndarray) -> np.ndarray:
+        """Ring slots (len(rows), H) of the windows ending at absolute ``rows``."""
+        steps = self.step[rows % self.capacity]
+        back = np.minimum(self._offsets[None, :], steps[:, None])  # pad at the episode start
+        return (rows[:, None] - back) % self.capacity
+
+    def latest_window(self) -> np.ndarray:
+        """The (H, obs_dim) window ending at the newest observation (the agent's input)."""
+        return self.obs[self._window_slots(np.array([self.rows - 1]))[0]]
+
+    def _sampleable(self, rows: np.ndarray) -> np.ndarray:
+        slots = rows % self.capacity
+        oldest = max(0, self.rows - self.capacity)
+        window_start = rows - np.minimum(self.history - 1, self.step[slots])
+        return self.is_transition[slots] & (window_start >= oldest) & (rows + 1 < self.rows)
+
+    def sample(self, batch_size: int, rng: np.random.Generator):
+        """A uniform minibatch: windows (B,H,D), actions, rewards, terminals, next windows."""
+        if self.transitions == 0:
+            raise RuntimeError("sample() from an empty replay memory")
+        low = max(0, self.rows - self.capacity)
+        rows = rng.integers(low, self.rows, size=batch_size)
+        bad = ~self._sampleable(rows)
+        while bad.any():  # rejection keeps the draw uniform over sampleable rows
+            rows[bad] = rng.integers(low, self.rows, size=int(bad.sum()))
+            bad = ~self._sampleable(rows)
+        slots = rows % self.capacity
+        return (
+            self.obs[self._window_slots(rows)],
+            self.action[slots],
+            self.reward[slots],
+            self.terminal[slots],
+            self.obs[self._window_slots(rows + 1)],
+        )
+
+    # -- snapshots (plain arrays: stored with np.savez, loaded with allow_pickle=False) --
+    def state_dict(self) -> dict[str, np.ndarray]:
+        n = min(self.rows, self.capacity)
+        return {
+            "obs": self.obs[:n], "action": self.action[:n], "reward": self.reward[:n],
+            "terminal": self.terminal[:n], "is_transition": self.is_transition[:n],
+            "step": self.step[:n],
+            "counters": np.array([self.rows, self.transitions, self.capacity], dtype=np.int64),
+        }
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        rows, transitions, capacity = (int(v) for v in state["counters"])
+        if capacity != self.capacity:
+            raise ValueError(f"snapshot replay capacity {capacity} != configured {self.capacity}")
+        n = min(rows, capacity)
+        for name in ("obs", "action", "reward", "terminal", "is_transition", "step"):
+            if len(state[name]) != n:
+                raise ValueError(f"snapshot replay array {name!r} has {len(state[name])} rows, "
+                                 f"expected {n}")
+            getattr(self, name)[:n] = state[name]
+        self.rows, self.transitions = rows, transitions

@@ -1,0 +1,119 @@
+"""Files on disk: atomic writes, checksums and the per-run manifest.
+
+Every output is written to a temporary file in the same directory and renamed into place,
+so a kill never leaves a half-written file where a complete one is expected. A finished
+run's ``manifest.json`` records the sha256 and row count of each of its files; readers
+(``repro figures``, resume) verify it and refuse data that does not match.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 1
+
+
+class CorruptFileError(RuntimeError):
+    """A file on disk is truncated, unreadable or does not match its manifest."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file + fsync + rename (POSIX-atomic)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def atomic_write_csv(path: str | os.PathLike, frame) -> None:
+    """Write a pandas DataFrame as CSV with a fixed float format (byte-stable output)."""
+    buf = io.StringIO()
+    frame.to_csv(buf, index=False, float_format="%.10g", lineterminator="\n")
+    atomic_write_text(path, buf.getvalue())
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def csv_rows(path: str | os.PathLike) -> int:
+    """Data rows of a CSV file (lines minus the header); a file without a header is corrupt."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if not data.endswith(b"\n"):
+        raise CorruptFileError(f"{path}: truncated (no final newline)")
+    return data.count(b"\n") - 1
+
+
+def file_record(path: Path) -> dict:
+    rec = {"sha256": sha256_file(path), "bytes": path.stat().st_size}
+    if path.suffix == ".csv":
+        rec["rows"] = csv_rows(path)
+    return rec
+
+
+def write_manifest(run_dir: str | os.PathLike, files: list[str], **fields) -> dict:
+    """Record ``files`` (names relative to ``run_dir``) with checksums, plus ``fields``."""
+    run_dir = Path(run_dir)
+    manifest = {"format": MANIFEST_FORMAT, **fields}
+    manifest["files"] = {name: file_record(run_dir / name) for name in sorted(files)}
+    atomic_write_json(run_dir / MANIFEST, manifest)
+    return manifest
+
+
+def read_manifest(run_dir: str | os.PathLike) -> dict | None:
+    """The run's manifest, or None when there is none (an unfinished run)."""
+    path = Path(run_dir) / MANIFEST
+    if not path.exists():
+        return None
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise CorruptFileError(f"{path}: unreadable manifest ({e})") from e
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        raise CorruptFileError(f"{path}: unknown manifest format")
+    return manifest
+
+
+def verify_run(run_dir: str | os.PathLike) -> dict:
+    """Check every file the manifest names against its checksum; return the manifest.
+
+    Raises CorruptFileError naming the first file that is missing or differs.
+    """
+    run_dir = Path(run_dir)
+    manifest = read_manifest(run_dir)
+    if manifest is None:
+        raise CorruptFileError(f"{run_dir}: no {MANIFEST} (run not finished)")
+    for name, rec in manifest.get("files", {}).items():
+        path = run_dir / name
+        if not path.exists():
+            raise CorruptFileError(f"{path}: listed in the manifest but missing")
+        if sha256_file(path) != rec["sha256"]:
+            raise CorruptFileError(f"{path}: checksum differs from {run_dir / MANIFEST}")
+    return manifest

@@ -1,0 +1,207 @@
+"""Every hyperparameter in one place, each with where its value comes from.
+
+Sources: "paper" = Kim, Nengroo, Har, Table III / Algorithm 1 / Section III; "ROBOTIS" =
+the turtlebot3_machine_learning stage-1 example the paper builds on (its code is the
+evidence for the paper's typos); "ours" = a choice this package had to make.
+
+The three methods of the paper differ only by ``AgentConfig`` fields (network, history,
+action_skip): see ``METHODS``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+ENV_OPTIONS = ("lidar_noise", "collision_penalty", "goal_reward")
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value (the CLI reports it in one line, exit status 2)."""
+
+
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The navigation task (``repro.env.load`` arguments)."""
+
+    stage: int = 1
+    """1 = walls only (the paper's testbed); 2 = four static cylinders (extension). [paper]"""
+    time_limit: float = 50.0
+    """Episode time limit in simulated seconds: 50 s = 250 control steps of 0.2 s. [paper]"""
+    lidar_noise: float = 0.01
+    """Gaussian range noise sigma in m (Gazebo LDS-01 model: 0.01). [ROBOTIS]"""
+    collision_penalty: float = -100.0
+    """Reward of a collision; the episode ends with discount 0. [paper; ROBOTIS used -200]"""
+    goal_reward: float = 200.0
+    """Reward for reaching the goal; a new goal is spawned and the episode goes on. [ROBOTIS]"""
+
+    def __post_init__(self):
+        _check(self.stage in (1, 2, 3), f"stage must be one of 1, 2, 3, got {self.stage!r}")
+        _check(self.time_limit > 0, f"time_limit must be > 0, got {self.time_limit!r}")
+        _check(self.lidar_noise >= 0, f"lidar_noise must be >= 0, got {self.lidar_noise!r}")
+
+    def env_options(self) -> dict:
+        return {name: getattr(self, name) for name in ENV_OPTIONS}
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Algorithm 1 (DQN, optionally with a GRU over a window and action skipping)."""
+
+    network: str = "mlp"
+    """'mlp': 26-64-64-dropout-5 [ROBOTIS]; 'gru': time-distributed 26->64 relu, GRU(64),
+    64 relu, 5 [paper Fig. 2]."""
+    history: int = 1
+    """Observations per network input (the window); 4 for the GRU methods. [paper]"""
+    action_skip: int = 1
+    """A new greedy action only when t mod action_skip == 0, else repeat a_{t-1}. 10 for the
+    proposed method [paper]. t counts control steps within the episode from 0, so the first
+    step of every episode is a decision step (Algorithm 1's t=1 has no a_0 to repeat)."""
+    hidden: int = 64
+    """Width of every hidden layer and of the GRU state. [ROBOTIS / paper]"""
+    dropout: float = 0.2
+    """Dropout before the MLP's output layer, active only in training updates. [ROBOTIS]"""
+    gamma: float = 0.99
+    """Discount factor. [paper, ROBOTIS]"""
+    learning_rate: float = 2.5e-4
+    """RMSprop step size. The paper prints 0.75 (cannot train a DQN; a typo). [ROBOTIS]"""
+    rmsprop_rho: float = 0.9
+    """RMSprop decay of the squared-gradient average (torch ``alpha``). [ROBOTIS]"""
+    rmsprop_eps: float = 1e-6
+    """RMSprop epsilon. [ROBOTIS]"""
+    batch_size: int = 64
+    """Minibatch size. [paper, ROBOTIS]"""
+    replay_capacity: int = 1_000_000
+    """Replay memory size in stored steps. [ROBOTIS]"""
+    learning_starts: int = 64
+    """Gradient steps begin once this many transitions are stored. [ROBOTIS train_start]"""
+    epsilon_start: float = 1.0
+    """Initial exploration rate. The paper prints 1.5 (not a probability; a typo). [ROBOTIS]"""
+    epsilon_decay: float = 0.99
+    """Epsilon is multiplied by this after every episode. [paper, ROBOTIS]"""
+    epsilon_min: float = 0.05
+    """Floor of epsilon (reached after 299 episodes). [paper, ROBOTIS]"""
+    target_update: str = "steps"
+    """'steps': copy online -> target every ``target_update_steps`` env steps [paper Table III];
+    'per_episode': after every episode, what the ROBOTIS code does."""
+    target_update_steps: int = 2000
+    """Env steps between target syncs when target_update='steps'. [paper]"""
+
+    def __post_init__(self):
+        _check(self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}")
+        for name in ("history", "action_skip", "hidden", "batch_size", "replay_capacity",
+                     "learning_starts", "target_update_steps"):
+            value = getattr(self, name)
+            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                   f"{name} must be an integer >= 1, got {value!r}")
+        _check(self.network == "gru" or self.history == 1,
+               f"the mlp network takes one observation: history must be 1, got {self.history}")
+        _check(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout!r}")
+        _check(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
+        _check(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
+        _check(0.0 <= self.epsilon_start <= 1.0,
+               f"epsilon_start must be a probability in [0, 1], got {self.epsilon_start!r}")
+        _check(0.0 <= self.epsilon_min <= 1.0,
+               f"epsilon_min must be a probability in [0, 1], got {self.epsilon_min!r}")
+        _check(0.0 < self.epsilon_decay <= 1.0,
+               f"epsilon_decay must be in (0, 1], got {self.epsilon_decay!r}")
+        _check(self.batch_size <= self.replay_capacity,
+               f"batch_size ({self.batch_size}) must not exceed replay_capacity "
+               f"({self.replay_capacity})")
+        _check(self.learning_starts >= self.batch_size or self.learning_starts >= 1,
+               "learning_starts must be >= 1")
+        _check(self.target_update in ("steps", "per_episode"),
+               f"target_update must be 'steps' or 'per_episode', got {self.target_update!r}")
+
+
+# The paper's three methods: one agent, three configs.
+METHODS: dict[str, AgentConfig] = {
+    "dqn": AgentConfig(network="mlp", history=1, action_skip=1),
+    "dqn_gru": AgentConfig(network="gru", history=4, action_skip=1),
+    "dqn_gru_skip": AgentConfig(network="gru", history=4, action_skip=10),
+}
+
+EVAL_SEED = 20_240_001
+"""Seed of the fixed evaluation cases; disjoint from training seeds (which are < 10**6)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One training run: a method on a task for some episodes, evaluated at checkpoints."""
+
+    method: str = "dqn_gru_skip"
+    agent: AgentConfig = field(default_factory=lambda: METHODS["dqn_gru_skip"])
+    task: TaskConfig = field(default_factory=TaskConfig)
+    episodes: int = 3000
+    """Training episodes. [paper: results after 500, 1000 and 3000]"""
+    checkpoints: tuple[int, ...] = (500, 1000, 3000)
+    """Episodes after which the weights are saved and evaluated. [paper Table IV]"""
+    eval_episodes: int = 100
+    """Fixed evaluation cases per checkpoint. [ours: the paper does not say]"""
+    eval_seed: int = EVAL_SEED
+    snapshot_every: int = 100
+    """Episodes between resume snapshots. [ours]"""
+
+    def __post_init__(self):
+        for name in ("episodes", "eval_episodes", "snapshot_every"):
+            value = getattr(self, name)
+            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                   f"{name} must be an integer >= 1, got {value!r}")
+        cps = tuple(self.checkpoints)
+        _check(len(cps) >= 1 and all(isinstance(c, int) and c >= 1 for c in cps),
+               f"checkpoints must be positive integers, got {cps!r}")
+        _check(all(a < b for a, b in zip(cps, cps[1:], strict=False)),
+               f"checkpoints must be strictly increasing, got {cps!r}")
+        _check(cps[-1] <= self.episodes,
+               f"checkpoints must not exceed episodes ({self.episodes}), got {cps!r}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+def make_run_config(method: str, **overrides) -> RunConfig:
+    """The preset for ``method`` with run-level (and ``agent``/``task`` dict) overrides."""
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    agent = METHODS[method]
+    task = TaskConfig()
+    if "agent" in overrides:
+        agent = _replace(agent, overrides.pop("agent"), "agent")
+    if "task" in overrides:
+        task = _replace(task, overrides.pop("task"), "task")
+    if "checkpoints" in overrides:
+        overrides["checkpoints"] = tuple(overrides["checkpoints"])
+    known = {f.name for f in dataclasses.fields(RunConfig)} - {"method", "agent", "task"}
+    unknown = set(overrides) - known
+    _check(not unknown, f"unknown run option(s) {sorted(unknown)}; allowed: {sorted(known)}")
+    return RunConfig(method=method, agent=agent, task=task, **overrides)
+
+
+def _replace(obj, changes: dict, what: str):
+    allowed = {f.name for f in dataclasses.fields(obj)}
+    unknown = set(changes) - allowed
+    _check(not unknown, f"unknown {what} option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    return dataclasses.replace(obj, **changes)
+
+
+def run_config_from_dict(d: dict) -> RunConfig:
+    """Inverse of ``RunConfig.to_dict`` (e.g. from a manifest or a config file)."""
+    d = dict(d)
+    method = d.pop("method")
+    agent = d.pop("agent", None)
+    task = d.pop("task", None)
+    cfg = make_run_config(method, **d)
+    if agent is not None:
+        cfg = dataclasses.replace(cfg, agent=_replace(AgentConfig(), agent, "agent"))
+    if task is not None:
+        cfg = dataclasses.replace(cfg, task=_replace(TaskConfig(), task, "task"))
+    return cfg

@@ -1,0 +1,40 @@
+"""Report: Fig. 6, Fig. 7, success rate, trajectories and Table IV from the grid's CSV files.
+
+Reads CSV only (no torch, no simulator), so it runs wherever the data directory is.
+``make_all`` raises ``repro.artifacts.CorruptFileError`` (one line, naming the file) when a
+finished run's files do not match its manifest or a CSV is malformed.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from repro.artifacts import atomic_write_text
+from repro.report import stats
+from repro.report.data import Dataset, load
+from repro.report.figures import make_figures
+from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_markdown
+
+__all__ = ["Dataset", "load", "make_all", "stats"]
+
+
+def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
+    """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``).
+
+    Returns the warnings (missing, unfinished or partial runs), which are also printed to
+    stderr; whatever data is present is still drawn.
+    """
+    ds = load(data_dir)
+    warnings = list(ds.warnings)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    per_seed = per_seed_eval(ds)
+    table = table_iv(ds, per_seed)
+    tables_dir = Path(tables_dir)
+    atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
+    atomic_write_text(
+        tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings)
+    )
+    make_figures(ds, table, per_seed, Path(figures_dir))
+    return warnings

@@ -1,0 +1,202 @@
+"""Loading the training grid's CSV output (``<data>/runs/<method>/seed<k>/``) for the report.
+
+Finished runs (with ``manifest.json``) are verified against their checksums and refused on
+mismatch (``CorruptFileError``); unfinished runs are used as they are (their files are written
+atomically) and named in a warning, as are expected runs that are missing.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from repro.artifacts import MANIFEST, CorruptFileError, csv_rows, read_manifest, verify_run
+
+# The paper's three methods, in the order its tables list them; others sort after.
+METHOD_ORDER = ("dqn", "dqn_gru", "dqn_gru_skip")
+METHOD_LABELS = {
+    "dqn": "DQN alone",
+    "dqn_gru": "DQN + GRU",
+    "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
+}
+
+EPISODE_COLUMNS = (
+    "episode",
+    "env_steps",
+    "sim_time_s",
+    "total_reward",
+    "mean_max_q",
+    "goals_reached",
+    "collided",
+    "epsilon",
+    "mean_loss",
+)
+EVAL_COLUMNS = (
+    "case",
+    "goal_x",
+    "goal_y",
+    "goal_distance_m",
+    "success",
+    "collided",
+    "time_to_goal_s",
+    "steps",
+)
+PATH_COLUMNS = ("case", "step", "x", "y")
+
+_SEED_DIR = re.compile(r"^seed(\d+)$")
+_EVAL_FILE = re.compile(r"^eval_(\d+)\.csv$")
+_PATHS_FILE = re.compile(r"^paths_(\d+)\.csv$")
+
+
+def method_sort_key(method: str) -> tuple[int, str]:
+    return (METHOD_ORDER.index(method), "") if method in METHOD_ORDER else (len(METHOD_ORDER), method)
+
+
+def method_label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def read_csv_checked(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
+    """Read a CSV, refusing (CorruptFileError naming the file) truncated or malformed ones."""
+    csv_rows(path)  # raises on a file without its final newline (truncated)
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, ValueError, pd.errors.ParserError) as e:
+        raise CorruptFileError(f"{path}: unreadable CSV ({e})") from e
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise CorruptFileError(f"{path}: missing columns {', '.join(missing)}")
+    return frame
+
+
+@dataclass
+class Run:
+    """One training run: its episode log, evaluations and (lazily read) evaluation paths."""
+
+    method: str
+    seed: int
+    path: Path
+    finished: bool
+    episodes: pd.DataFrame | None
+    evals: dict[int, pd.DataFrame] = field(default_factory=dict)
+    path_files: dict[int, Path] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return f"runs/{self.method}/seed{self.seed}"
+
+    def paths(self, checkpoint: int) -> pd.DataFrame | None:
+        """Evaluation trajectories at ``checkpoint``; read on demand since only the figure
+        of one seed per method needs them and they are the largest files."""
+        f = self.path_files.get(checkpoint)
+        return None if f is None else read_csv_checked(f, PATH_COLUMNS)
+
+
+@dataclass
+class Dataset:
+    data_dir: Path
+    runs: dict[tuple[str, int], Run]
+    methods: list[str]  # expected and found, in report order
+    seeds: list[int]  # expected seeds (per method)
+    checkpoints: list[int]
+    episodes: int | None  # expected episodes per run, when grid.json says
+    warnings: list[str]
+
+    def runs_of(self, method: str) -> list[Run]:
+        return [self.runs[k] for k in sorted(self.runs) if k[0] == method]
+
+
+def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run:
+    finished = (run_dir / MANIFEST).exists()
+    listed: set[str] = set()
+    if finished:
+        verify_run(run_dir)  # raises CorruptFileError naming the file that differs
+        listed = set((read_manifest(run_dir) or {}).get("files", {}))
+    ep_file = run_dir / "episodes.csv"
+    episodes = read_csv_checked(ep_file, EPISODE_COLUMNS) if ep_file.exists() else None
+    if episodes is not None:
+        episodes = episodes.sort_values("episode", kind="stable").reset_index(drop=True)
+    run = Run(method, seed, run_dir, finished, episodes)
+    for f in sorted(run_dir.iterdir()):
+        if m := _EVAL_FILE.match(f.name):
+            run.evals[int(m.group(1))] = read_csv_checked(f, EVAL_COLUMNS)
+        elif m := _PATHS_FILE.match(f.name):
+            run.path_files[int(m.group(1))] = f
+        else:
+            continue
+        if finished and f.name not in listed:
+            warnings.append(f"{run.name}/{f.name}: not listed in its manifest (used unverified)")
+    if finished and episodes is not None and ep_file.name not in listed:
+        warnings.append(f"{run.name}/episodes.csv: not listed in its manifest (used unverified)")
+    return run
+
+
+def load(data_dir: str | Path) -> Dataset:
+    """Read every run under ``data_dir/runs``; see the module docstring for the checks."""
+    data_dir = Path(data_dir)
+    runs_dir = data_dir / "runs"
+    warnings: list[str] = []
+    grid: dict = {}
+    grid_file = data_dir / "grid.json"
+    if grid_file.exists():
+        try:
+            grid = json.loads(grid_file.read_text())
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(f"{grid_file}: unreadable ({e})") from e
+    if not runs_dir.is_dir():
+        raise FileNotFoundError(f"{runs_dir}: no runs directory")
+
+    runs: dict[tuple[str, int], Run] = {}
+    for mdir in sorted(p for p in runs_dir.iterdir() if p.is_dir()):
+        for sdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
+            m = _SEED_DIR.match(sdir.name)
+            if not m:
+                warnings.append(f"runs/{mdir.name}/{sdir.name}: not a seed<k> directory, ignored")
+                continue
+            run = _load_run(mdir.name, int(m.group(1)), sdir, warnings)
+            runs[(run.method, run.seed)] = run
+    if not runs and not grid:
+        raise FileNotFoundError(f"{runs_dir}: no runs found")
+
+    found_methods = {k[0] for k in runs}
+    found_seeds = {k[1] for k in runs}
+    exp_methods = list(grid.get("methods") or sorted(found_methods))
+    exp_seeds = sorted(int(s) for s in (grid.get("seeds") or found_seeds))
+    methods = sorted(set(exp_methods) | found_methods, key=method_sort_key)
+    checkpoints = {int(c) for c in grid.get("checkpoints") or []}
+    for run in runs.values():
+        checkpoints |= set(run.evals)
+    episodes = grid.get("episodes")
+
+    for method in exp_methods:
+        for seed in exp_seeds:
+            if (method, seed) not in runs:
+                warnings.append(f"missing run: runs/{method}/seed{seed} (not drawn)")
+    for key in sorted(runs, key=lambda k: (method_sort_key(k[0]), k[1])):
+        run = runs[key]
+        n_ep = 0 if run.episodes is None else len(run.episodes)
+        lacking = sorted(checkpoints - set(run.evals))
+        if not run.finished:
+            have = ", ".join(map(str, sorted(run.evals))) or "none"
+            of = f"/{episodes}" if episodes else ""
+            warnings.append(
+                f"unfinished run (no manifest.json): {run.name} "
+                f"({n_ep}{of} episodes, evaluations at: {have})"
+            )
+        elif lacking:
+            warnings.append(f"{run.name}: no eval_<n>.csv for checkpoints {lacking}")
+        if run.episodes is None:
+            warnings.append(f"{run.name}: no episodes.csv")
+    return Dataset(
+        data_dir=data_dir,
+        runs=runs,
+        methods=methods,
+        seeds=exp_seeds,
+        checkpoints=sorted(checkpoints),
+        episodes=int(episodes) if episodes else None,
+        warnings=warnings,
+    )

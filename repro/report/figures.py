@@ -1,0 +1,286 @@
+"""Figures: Fig. 6 (total reward), Fig. 7 (max Q), success rate vs episodes, trajectories.
+
+Curves are per seed (thin) plus the mean over seeds (thick) with a 95% Student-t band over
+seeds, computed per episode on the smoothed per-seed curves.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless, and the only backend whose output we make deterministic
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+from scipy import stats as sps  # noqa: E402
+
+from repro.artifacts import atomic_write_bytes  # noqa: E402
+from repro.report.data import METHOD_ORDER, Dataset, method_label  # noqa: E402
+
+ARENA_HALF = 1.85  # free space [-1.85, 1.85]^2 inside the walls
+START = (0.0, 0.0)
+TRAJECTORY_CASES = 20
+MAX_WINDOW = 50
+
+# Paper's figure order: (a) DQN alone, (b) the proposed method; (c) the GRU ablation is ours.
+PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
+_COLORS = {"dqn": "tab:blue", "dqn_gru": "tab:orange", "dqn_gru_skip": "tab:green"}
+
+
+def method_color(method: str) -> str:
+    if method in _COLORS:
+        return _COLORS[method]
+    return f"C{3 + (sum(map(ord, method)) % 7)}"
+
+
+def panel_methods(ds: Dataset) -> list[str]:
+    return list(PANEL_ORDER) + [m for m in ds.methods if m not in PANEL_ORDER]
+
+
+def smoothing_window(n_episodes: int) -> int:
+    """50 episodes, shrinking to a twentieth of the run for short runs (at least 1)."""
+    return max(1, min(MAX_WINDOW, n_episodes // 20))
+
+
+def save_figure(fig, path: Path) -> None:
+    """Render to memory and write atomically; metadata without timestamps/versions so the
+    bytes depend only on the data."""
+    fmt = path.suffix.lstrip(".")
+    meta = {"Software": None} if fmt == "png" else {"CreationDate": None}
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=120, metadata=meta)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def seed_matrix(ds: Dataset, method: str, column: str) -> pd.DataFrame:
+    """episode x seed table of ``column`` (NaN where a seed has no such episode)."""
+    cols = {}
+    for run in ds.runs_of(method):
+        if run.episodes is not None and len(run.episodes):
+            cols[run.seed] = run.episodes.set_index("episode")[column].astype(float)
+    if not cols:
+        return pd.DataFrame()
+    return pd.DataFrame(cols).sort_index()
+
+
+def smooth(matrix: pd.DataFrame, window: int) -> pd.DataFrame:
+    """Trailing moving average per seed; episodes a seed did not run stay NaN."""
+    out = matrix.rolling(window, min_periods=1).mean()
+    return out.where(matrix.notna())
+
+
+def mean_band(matrix: pd.DataFrame, confidence: float = 0.95):
+    """Per-row mean over seeds and a Student-t interval (NaN where fewer than 2 seeds)."""
+    v = matrix.to_numpy(dtype=float)
+    n = np.isfinite(v).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, np.nansum(v, axis=1) / np.maximum(n, 1), np.nan)
+        dev = np.where(np.isfinite(v), v - mean[:, None], 0.0)
+        sd = np.sqrt((dev**2).sum(axis=1) / (n - 1))
+        tq = sps.t.ppf(0.5 + confidence / 2, np.maximum(n - 1, 1))
+        half = np.where(n >= 2, tq * sd / np.sqrt(n), np.nan)
+    return mean, mean - half, mean + half, n
+
+
+def curve_figure(ds: Dataset, column: str, ylabel: str, title: str):
+    methods = panel_methods(ds)
+    n_max = max(
+        (len(r.episodes) for r in ds.runs.values() if r.episodes is not None), default=0
+    )
+    window = smoothing_window(n_max)
+    fig, axes = plt.subplots(
+        1, len(methods), figsize=(5.0 * len(methods), 4.0), sharey=True, squeeze=False
+    )
+    for i, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
+        color = method_color(method)
+        ax.set_title(f"({chr(ord('a') + i)}) {method_label(method)}", fontsize=10)
+        ax.set_xlabel("episode")
+        ax.grid(alpha=0.3)
+        raw = seed_matrix(ds, method, column)
+        if raw.empty:
+            ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
+            continue
+        sm = smooth(raw, window)
+        x = sm.index.to_numpy()
+        for seed in sm.columns:
+            ax.plot(x, sm[seed].to_numpy(), color=color, lw=0.5, alpha=0.45)
+        mean, lo, hi, n = mean_band(sm)
+        ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0, label="95% t-interval over seeds")
+        ax.plot(x, mean, color=color, lw=1.8, label=f"mean of {sm.shape[1]} seeds")
+        ax.plot([], [], color=color, lw=0.5, alpha=0.6, label="individual seeds")
+        ax.legend(loc="best", fontsize=8)
+    axes[0][0].set_ylabel(f"{ylabel}\n(trailing moving average, {window} episodes)")
+    fig.suptitle(
+        f"{title}; band: per-episode 95% Student-t interval over seeds of the smoothed curves",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
+    """Success rate and time to goal vs training episodes: mean over seeds with 95% bootstrap
+    CI bars, per-seed dots, and the paper's Table IV values (dashed, hollow markers)."""
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4.2))
+    methods = [m for m in ds.methods if m in table["method"].values]
+    span = (max(ds.checkpoints) - min(ds.checkpoints)) if ds.checkpoints else 0
+    step = 0.012 * span if span else 0.05  # spread methods so bars do not overlap
+    for j, method in enumerate(methods):
+        color = method_color(method)
+        off = (j - (len(methods) - 1) / 2) * step
+        rows = table[table["method"] == method]
+        ps = per_seed[per_seed["method"] == method] if len(per_seed) else per_seed
+        for ax, col, scale, lo, hi, paper in (
+            (ax_s, "success_rate", 100.0, "success_rate_ci_low", "success_rate_ci_high",
+             "paper_success_rate"),
+            (ax_t, "time_to_goal_s", 1.0, "time_to_goal_ci_low", "time_to_goal_ci_high",
+             "paper_time_to_goal_s"),
+        ):  # fmt: skip
+            x = rows["episodes"].to_numpy(dtype=float) + off
+            y = rows[col].to_numpy(dtype=float) * scale
+            yerr = np.vstack(
+                [
+                    y - rows[lo].to_numpy(dtype=float) * scale,
+                    rows[hi].to_numpy(dtype=float) * scale - y,
+                ]
+            )
+            yerr = np.nan_to_num(yerr, nan=0.0)
+            ax.errorbar(x, y, yerr=yerr, color=color, marker="o", capsize=3, lw=1.5,
+                        label=f"{method_label(method)} (ours)")  # fmt: skip
+            if len(ps):
+                ax.scatter(ps["episodes"].to_numpy(dtype=float) + off,
+                           ps[col].to_numpy(dtype=float) * scale,
+                           s=8, color=color, alpha=0.4, lw=0)  # fmt: skip
+            py = rows[paper].to_numpy(dtype=float) * scale
+            if np.isfinite(py).any():
+                ax.plot(rows["episodes"], py, ls="--", marker="s", mfc="none", color=color,
+                        lw=1, alpha=0.8, label=f"{method_label(method)} (paper)")  # fmt: skip
+    ax_s.set_ylabel("evaluation success rate (%)")
+    ax_s.set_ylim(-2, 102)
+    ax_t.set_ylabel("time to goal over successful cases (s)")
+    for ax, t in ((ax_s, "(a) success rate"), (ax_t, "(b) time to goal")):
+        ax.set_xlabel("training episodes")
+        ax.set_xticks(ds.checkpoints)
+        ax.grid(alpha=0.3)
+        ax.set_title(t, fontsize=10)
+    ax_s.legend(fontsize=7, loc="best")
+    fig.suptitle(
+        "Mean over seeds, 95% percentile bootstrap CI over seeds (bars), seeds (dots)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def _pick_paths(ds: Dataset, method: str, checkpoint: int | None):
+    """Lowest seed with paths at ``checkpoint``, else that seed's latest checkpoint with paths."""
+    runs = ds.runs_of(method)
+    for run in runs:
+        if checkpoint in run.path_files:
+            return run, checkpoint
+    for run in runs:
+        if run.path_files:
+            return run, max(run.path_files)
+    return None, None
+
+
+def trajectory_figure(ds: Dataset):
+    methods = [m for m in panel_methods(ds) if m in ds.methods or m in METHOD_ORDER]
+    last = max(ds.checkpoints) if ds.checkpoints else None
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.9), squeeze=False)
+    colors = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
+    for i, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
+        ax.add_patch(
+            Rectangle((-ARENA_HALF, -ARENA_HALF), 2 * ARENA_HALF, 2 * ARENA_HALF,
+                      fill=False, lw=2, color="0.2")  # fmt: skip
+        ax.set_xlim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
+        ax.set_ylim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        label = f"({chr(ord('a') + i)}) {method_label(method)}"
+        run, ckpt = _pick_paths(ds, method, last)
+        ax.plot(*START, marker="*", ms=14, color="black", zorder=5)
+        if run is None:
+            ax.set_title(f"{label}\nno evaluation paths", fontsize=9)
+            continue
+        paths = run.paths(ckpt)
+        ev = run.evals.get(ckpt)
+        cases = sorted(paths["case"].unique())[:TRAJECTORY_CASES]
+        info = ev.set_index("case") if ev is not None else None
+        n_ok = 0
+        for case, g in paths[paths["case"].isin(cases)].groupby("case", sort=True):
+            g = g.sort_values("step")
+            kind = "timeout"
+            if info is not None and case in info.index:
+                row = info.loc[case]
+                kind = (
+                    "success" if row["success"] == 1 else "collision" if row["collided"] == 1
+                    else "timeout"
+                )  # fmt: skip
+                ax.plot(row["goal_x"], row["goal_y"], marker="X", ms=7, color=colors[kind],
+                        mec="black", mew=0.5, zorder=4)  # fmt: skip
+            n_ok += kind == "success"
+            ax.plot(g["x"], g["y"], color=colors[kind], lw=1.0, alpha=0.8)
+        ckpt_note = "" if ckpt == last else " (latest available)"
+        ax.set_title(
+            f"{label}\nseed {run.seed}, after {ckpt} episodes{ckpt_note}: "
+            f"{n_ok}/{len(cases)} reached",
+            fontsize=9,
+        )
+    handles = [Line2D([], [], color=c, lw=1.5, label=k) for k, c in colors.items()]
+    handles += [
+        Line2D([], [], ls="", marker="X", color="0.5", mec="black", label="goal"),
+        Line2D([], [], ls="", marker="*", ms=12, color="black", label="start (0, 0)"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
+    fig.suptitle(
+        f"Evaluation trajectories (first {TRAJECTORY_CASES} cases), arena walls at ±{ARENA_HALF} m",
+        fontsize=10,
+    )
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def make_figures(
+    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, figures_dir: Path
+) -> list[Path]:
+    figures_dir = Path(figures_dir)
+    written: list[Path] = []
+    jobs = [
+        ("fig6_total_reward", ("png", "pdf"),
+         lambda: curve_figure(ds, "total_reward", "total reward",
+                              "Fig. 6: total reward per episode")),
+        ("fig7_max_q", ("png", "pdf"),
+         lambda: curve_figure(ds, "mean_max_q", "max Q (mean over the episode's steps)",
+                              "Fig. 7: max Q-value per episode")),
+        ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed)),
+        ("trajectories", ("png",), lambda: trajectory_figure(ds)),
+    ]  # fmt: skip
+    for name, fmts, build in jobs:
+        fig = build()
+        try:
+            for fmt in fmts:
+                path = figures_dir / f"{name}.{fmt}"
+                save_figure(fig, path)
+                written.append(path)
+        finally:
+            plt.close(fig)
+    return written
+
+
+__all__ = [
+    "curve_figure",
+    "make_figures",
+    "mean_band",
+    "smooth",
+    "smoothing_window",
+    "success_figure",
+    "trajectory_figure",
+]

@@ -1,0 +1,167 @@
+"""Seed-level statistics for the report: bootstrap CIs, Welch tests, Holm, effect sizes, power.
+
+Every function takes per-seed values (one number per training seed): the seed, not the
+evaluation episode, is the unit of replication, so intervals and tests are over seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import optimize, stats
+
+__all__ = [
+    "bootstrap_ci",
+    "cohens_d",
+    "detectable_effect_size",
+    "holm",
+    "power_two_sample",
+    "probability_of_improvement",
+    "required_seeds",
+    "t_interval",
+    "welch",
+]
+
+
+def _clean(values) -> np.ndarray:
+    a = np.asarray(values, dtype=float).ravel()
+    return a[np.isfinite(a)]
+
+
+def bootstrap_ci(
+    values: Sequence[float],
+    confidence: float = 0.95,
+    seed: int = 0,
+    n_resamples: int = 9999,
+    method: str = "percentile",
+) -> tuple[float, float]:
+    """Bootstrap confidence interval of the mean of ``values`` (NaNs dropped).
+
+    Computed by ``scipy.stats.bootstrap`` with ``rng=np.random.default_rng(seed)``, so the
+    result is deterministic. Percentile is the default because BCa's acceleration estimate
+    is unstable with the 3-10 seeds typical here. Degenerate cases: fewer than 2 values ->
+    (nan, nan); all values identical -> (value, value) (scipy would return nan there).
+    """
+    a = _clean(values)
+    if a.size < 2:
+        return (math.nan, math.nan)
+    if np.all(a == a[0]):
+        return (float(a[0]), float(a[0]))
+    res = stats.bootstrap(
+        (a,),
+        np.mean,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method=method,
+        vectorized=True,
+        rng=np.random.default_rng(seed),
+    )
+    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean of ``values``; (nan, nan) with fewer than 2 values."""
+    a = _clean(values)
+    if a.size < 2:
+        return (math.nan, math.nan)
+    m = float(a.mean())
+    half = stats.t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size)
+    return (m - half, m + half)
+
+
+def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """Welch's two-sided t-test (``scipy.stats.ttest_ind(equal_var=False)``): (t, p).
+
+    t > 0 when mean(a) > mean(b). Returns (nan, nan) when either group has fewer than 2
+    values, and scipy's nan when both groups have zero variance.
+    """
+    x, y = _clean(a), _clean(b)
+    if x.size < 2 or y.size < 2:
+        return (math.nan, math.nan)
+    res = stats.ttest_ind(x, y, equal_var=False)
+    return (float(res.statistic), float(res.pvalue))
+
+
+def holm(pvalues: Sequence[float]) -> np.ndarray:
+    """Holm-Bonferroni adjusted p-values, in the input order.
+
+    Sort ascending, multiply the i-th smallest (0-based) by (m - i), take the running
+    maximum so adjusted values keep the order of the raw ones, and cap at 1. NaN entries
+    stay NaN and do not count towards m.
+    """
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, math.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = ok.size
+    if m == 0:
+        return out
+    order = ok[np.argsort(p[ok], kind="stable")]
+    adj = np.maximum.accumulate((m - np.arange(m)) * p[order])
+    out[order] = np.minimum(adj, 1.0)
+    return out
+
+
+def cohens_d(a: Sequence[float], b: Sequence[float]) -> float:
+    """Cohen's d = (mean(a) - mean(b)) / pooled SD (ddof=1); nan if undefined.
+
+    With zero pooled SD: nan when the means are equal, else +-inf.
+    """
+    x, y = _clean(a), _clean(b)
+    if x.size < 2 or y.size < 2:
+        return math.nan
+    pooled = ((x.size - 1) * x.var(ddof=1) + (y.size - 1) * y.var(ddof=1)) / (
+        x.size + y.size - 2
+    )
+    diff = float(x.mean() - y.mean())
+    if pooled == 0:
+        return math.nan if diff == 0 else math.copysign(math.inf, diff)
+    return diff / math.sqrt(pooled)
+
+
+def power_two_sample(d: float, n_per_group: int, alpha: float = 0.05) -> float:
+    """Power of the two-sided two-sample t-test with ``n_per_group`` per group at effect ``d``.
+
+    Noncentral t with df = 2n - 2 and noncentrality d * sqrt(n / 2). The lower tail is
+    written as sf at -nc because nct.cdf returns nan for large nc.
+    """
+    df = 2 * n_per_group - 2
+    tc = stats.t.ppf(1 - alpha / 2, df)
+    nc = d * math.sqrt(n_per_group / 2)
+    return float(stats.nct.sf(tc, df, nc) + stats.nct.sf(tc, df, -nc))
+
+
+def detectable_effect_size(n_per_group: int, alpha: float = 0.05, power: float = 0.8) -> float:
+    """Smallest Cohen's d that a two-sided t-test with ``n_per_group`` seeds per group
+    detects with the given power (root of ``power_two_sample(d) = power``, by brentq).
+
+    Equal-variance t power is used as the usual approximation to Welch's. Values:
+    n=5 -> 2.02, n=6 -> 1.80, n=9 -> 1.41, n=17 -> 0.99; equivalently d=2 needs 6 seeds,
+    1.5 needs 9 and 1 needs 17 (see ``required_seeds``). nan for n < 2.
+    """
+    if n_per_group < 2:
+        return math.nan
+    return float(
+        optimize.brentq(
+            lambda d: power_two_sample(d, n_per_group, alpha) - power, 1e-9, 100.0, xtol=1e-10
+        )
+    )
+
+
+def required_seeds(d: float, alpha: float = 0.05, power: float = 0.8, n_max: int = 10000) -> int:
+    """Smallest seeds per group at which the two-sided t-test reaches ``power`` at effect d."""
+    for n in range(2, n_max + 1):
+        if power_two_sample(d, n, alpha) >= power:
+            return n
+    raise ValueError(f"d={d} needs more than {n_max} seeds per group")
+
+
+def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
+    """P(X_b > X_a) + 0.5 P(X_b = X_a) over all seed pairs (rliable's probability of
+    improvement of b over a, i.e. the Mann-Whitney U statistic / (n_a n_b)); nan if empty."""
+    x, y = _clean(a), _clean(b)
+    if x.size == 0 or y.size == 0:
+        return math.nan
+    diff = y[:, None] - x[None, :]
+    return float(((diff > 0).sum() + 0.5 * (diff == 0).sum()) / diff.size)

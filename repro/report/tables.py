@@ -1,0 +1,241 @@
+"""Table IV (success rate and time to goal after 500/1000/3000 episodes) with seed-level CIs,
+its markdown rendering next to the paper's numbers, and the pairwise tests at the last checkpoint.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from itertools import combinations
+
+import numpy as np
+import pandas as pd
+
+from repro.report import stats
+from repro.report.data import METHOD_ORDER, Dataset, method_label, method_sort_key
+
+# Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
+PAPER_TABLE_IV = {
+    "dqn": {500: (0.26, 15.7), 1000: (0.32, 13.9), 3000: (0.46, 12.8)},
+    "dqn_gru": {500: (0.30, 15.2), 1000: (0.49, 12.6), 3000: (0.57, 10.8)},
+    "dqn_gru_skip": {500: (0.48, 13.5), 1000: (0.65, 11.2), 3000: (0.87, 7.3)},
+}
+
+TABLE_IV_COLUMNS = [
+    "method",
+    "episodes",
+    "seeds",
+    "success_rate",
+    "success_rate_ci_low",
+    "success_rate_ci_high",
+    "time_to_goal_s",
+    "time_to_goal_ci_low",
+    "time_to_goal_ci_high",
+    "paper_success_rate",
+    "paper_time_to_goal_s",
+]
+
+CSV_FLOAT_FORMAT = "%.6f"
+BOOTSTRAP_SEED = 0
+
+
+def per_seed_eval(ds: Dataset) -> pd.DataFrame:
+    """One row per (method, checkpoint, seed) with an eval file: cases, successes,
+    success_rate = successes / cases, time_to_goal_s = mean time over successful cases
+    (NaN when none succeeded)."""
+    rows = []
+    for (method, seed), run in ds.runs.items():
+        for ckpt, ev in run.evals.items():
+            ok = ev["success"].to_numpy(dtype=float) == 1
+            times = ev["time_to_goal_s"].to_numpy(dtype=float)[ok]
+            times = times[np.isfinite(times)]
+            rows.append(
+                {
+                    "method": method,
+                    "episodes": int(ckpt),
+                    "seed": int(seed),
+                    "cases": len(ev),
+                    "successes": int(ok.sum()),
+                    "success_rate": ok.sum() / len(ev) if len(ev) else math.nan,
+                    "time_to_goal_s": float(times.mean()) if times.size else math.nan,
+                }
+            )
+    cols = ["method", "episodes", "seed", "cases", "successes", "success_rate", "time_to_goal_s"]
+    frame = pd.DataFrame(rows, columns=cols)
+    if frame.empty:
+        return frame
+    order = frame["method"].map(method_sort_key)
+    return (
+        frame.assign(_o=order)
+        .sort_values(["_o", "episodes", "seed"], kind="stable")
+        .drop(columns="_o")
+        .reset_index(drop=True)
+    )
+
+
+def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Table IV rows (method x checkpoint, columns ``TABLE_IV_COLUMNS``): means over seeds and
+    95% percentile-bootstrap CIs over seeds (``stats.bootstrap_ci``, fixed seed)."""
+    if per_seed is None:
+        per_seed = per_seed_eval(ds)
+    rows = []
+    for method in ds.methods:
+        for ckpt in ds.checkpoints:
+            sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
+            sr = sel["success_rate"].to_numpy(dtype=float)
+            tt = sel["time_to_goal_s"].to_numpy(dtype=float)
+            tt = tt[np.isfinite(tt)]  # seeds without a success have no time
+            paper = PAPER_TABLE_IV.get(method, {}).get(ckpt, (math.nan, math.nan))
+            rows.append(
+                [
+                    method,
+                    int(ckpt),
+                    len(sel),
+                    float(sr.mean()) if sr.size else math.nan,
+                    *stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
+                    float(tt.mean()) if tt.size else math.nan,
+                    *stats.bootstrap_ci(tt, seed=BOOTSTRAP_SEED),
+                    *paper,
+                ]
+            )
+    frame = pd.DataFrame(rows, columns=TABLE_IV_COLUMNS)
+    return frame.astype({"episodes": int, "seeds": int})
+
+
+def table_iv_csv(frame: pd.DataFrame) -> str:
+    """CSV text with a fixed float format and empty cells for NaN (byte-stable)."""
+    buf = io.StringIO()
+    frame[TABLE_IV_COLUMNS].to_csv(
+        buf, index=False, float_format=CSV_FLOAT_FORMAT, na_rep="", lineterminator="\n"
+    )
+    return buf.getvalue()
+
+
+def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
+    """Welch tests of per-seed success rates at ``checkpoint`` for the paper's three pairs
+    (a vs b, sign: b - a), Holm-adjusted over the three; Cohen's d, probability of improvement
+    P(b > a) and the smallest d detectable with 80% power at the pair's seed count."""
+    at = per_seed[per_seed["episodes"] == checkpoint] if len(per_seed) else per_seed
+    rows = []
+    for a, b in combinations(METHOD_ORDER, 2):
+        xa = at.loc[at["method"] == a, "success_rate"].to_numpy(dtype=float)
+        xb = at.loc[at["method"] == b, "success_rate"].to_numpy(dtype=float)
+        t, p = stats.welch(xb, xa)
+        n = min(xa.size, xb.size)
+        rows.append(
+            {
+                "a": a,
+                "b": b,
+                "n_a": xa.size,
+                "n_b": xb.size,
+                "mean_a": float(xa.mean()) if xa.size else math.nan,
+                "mean_b": float(xb.mean()) if xb.size else math.nan,
+                "t": t,
+                "p": p,
+                "cohens_d": stats.cohens_d(xb, xa),
+                "prob_improvement": stats.probability_of_improvement(xa, xb),
+                "detectable_d": stats.detectable_effect_size(n),
+            }
+        )
+    frame = pd.DataFrame(rows)
+    frame["p_holm"] = stats.holm(frame["p"].to_numpy())
+    return frame
+
+
+def _f(x: float, fmt: str, empty: str = "–") -> str:
+    return empty if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+def _ci(lo: float, hi: float, fmt: str) -> str:
+    return "" if not (np.isfinite(lo) and np.isfinite(hi)) else f" [{lo:{fmt}}, {hi:{fmt}}]"
+
+
+def table_iv_markdown(
+    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, warnings: list[str]
+) -> str:
+    n_expected = len(ds.seeds)
+    out = [
+        "# Table IV: success rate and time to goal, ours vs the paper",
+        "",
+        f"Data: `{ds.data_dir}`. Expected seeds per method: {n_expected}"
+        + (f" ({', '.join(map(str, ds.seeds))})." if ds.seeds else "."),
+        "",
+        "Ours: mean over seeds of the per-seed evaluation result (success rate = successful "
+        "cases / cases; time to goal = mean over that seed's successful cases; seeds without "
+        "a success are left out of the time column). Brackets: 95% percentile bootstrap CI over "
+        "seeds (scipy.stats.bootstrap, 9999 resamples, fixed seed); none with fewer than 2 "
+        "seeds. Paper: Table IV of Kim, Nengroo, Har (single numbers, no seeds or intervals "
+        "reported).",
+        "",
+        "| method | episodes | seeds | success rate (ours) | success rate (paper) "
+        "| time to goal, s (ours) | time to goal, s (paper) | note |",
+        "|---|---:|---:|---|---:|---|---:|---|",
+    ]
+    for r in table.itertuples(index=False):
+        note = ""
+        if r.seeds < n_expected:
+            note = f"incomplete ({r.seeds}/{n_expected} seeds)"
+        sr = _f(100 * r.success_rate, ".1f") + (
+            "%" + _ci(100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f")
+            if np.isfinite(r.success_rate)
+            else ""
+        )
+        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
+        psr = _f(100 * r.paper_success_rate, ".0f") + (
+            "%" if np.isfinite(r.paper_success_rate) else ""
+        )
+        out.append(
+            f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
+            f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
+        )
+
+    last = max(ds.checkpoints) if ds.checkpoints else None
+    out += ["", f"## Pairwise comparisons of success rate after {last} episodes", ""]
+    if last is not None:
+        pw = pairwise_tests(per_seed, last)
+        out += [
+            "Welch t-test (scipy.stats.ttest_ind, equal_var=False) of the per-seed success "
+            "rates, B vs A (positive t and d: B higher); p-values Holm-corrected over the three "
+            "pairs. Cohen's d uses the pooled SD over seeds. P(B > A): probability that a "
+            "random seed of B beats a random seed of A (ties count half). Detectable d: the "
+            "smallest effect a two-sided t-test with this many seeds per group detects with "
+            "80% power at alpha = 0.05 (noncentral t).",
+            "",
+            "| A | B | seeds (A/B) | success A | success B | B − A | Welch t | p | Holm p "
+            "| Cohen's d | P(B > A) | detectable d |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in pw.itertuples(index=False):
+            diff = 100 * (r.mean_b - r.mean_a)
+            out.append(
+                f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {_f(100 * r.mean_a, '.1f')}% "
+                f"| {_f(100 * r.mean_b, '.1f')}% | {_f(diff, '+.1f')} pp | {_f(r.t, '.2f')} "
+                f"| {_f(r.p, '.3g')} | {_f(r.p_holm, '.3g')} | {_f(r.cohens_d, '.2f')} "
+                f"| {_f(r.prob_improvement, '.2f')} | {_f(r.detectable_d, '.2f')} |"
+            )
+        n = int(pw[["n_a", "n_b"]].min(axis=1).min()) if len(pw) else 0
+        d_n = stats.detectable_effect_size(n)
+        out += [
+            "",
+            f"With {n} seeds per group only large effects are detectable: 80% power at "
+            f"alpha = 0.05 needs Cohen's d >= {_f(d_n, '.2f')} "
+            f"(for reference, d = 2 needs {stats.required_seeds(2.0)} seeds per group, "
+            f"d = 1.5 needs {stats.required_seeds(1.5)}, d = 1 needs {stats.required_seeds(1.0)}). "
+            "A non-significant difference here is therefore weak evidence of no difference.",
+        ]
+
+    out += ["", "## Per-seed success rates", ""]
+    seeds = sorted(per_seed["seed"].unique()) if len(per_seed) else []
+    out.append("| method | episodes | " + " | ".join(f"seed {s}" for s in seeds) + " |")
+    out.append("|---|---:|" + "---:|" * len(seeds))
+    for method in ds.methods:
+        for ckpt in ds.checkpoints:
+            sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
+            by_seed = dict(zip(sel["seed"], sel["success_rate"], strict=True))
+            cells = [_f(100 * by_seed[s], ".0f") + "%" if s in by_seed else "–" for s in seeds]
+            out.append(f"| {method} | {ckpt} | " + " | ".join(cells) + " |")
+
+    if warnings:
+        out += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
+    return "\n".join(out) + "\n"
+
