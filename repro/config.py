@@ -94,30 +94,55 @@ class AgentConfig:
     """Env steps between target syncs when target_update='steps'. [paper]"""
 
     def __post_init__(self):
-        _check(self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}")
-        for name in ("history", "action_skip", "hidden", "batch_size", "replay_capacity",
-                     "learning_starts", "target_update_steps"):
+        _check(
+            self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}"
+        )
+        for name in (
+            "history",
+            "action_skip",
+            "hidden",
+            "batch_size",
+            "replay_capacity",
+            "learning_starts",
+            "target_update_steps",
+        ):
             value = getattr(self, name)
-            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-                   f"{name} must be an integer >= 1, got {value!r}")
-        _check(self.network == "gru" or self.history == 1,
-               f"the mlp network takes one observation: history must be 1, got {self.history}")
+            _check(
+                isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                f"{name} must be an integer >= 1, got {value!r}",
+            )
+        _check(
+            self.network == "gru" or self.history == 1,
+            f"the mlp network takes one observation: history must be 1, got {self.history}",
+        )
         _check(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout!r}")
         _check(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
         _check(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
-        _check(0.0 <= self.epsilon_start <= 1.0,
-               f"epsilon_start must be a probability in [0, 1], got {self.epsilon_start!r}")
-        _check(0.0 <= self.epsilon_min <= 1.0,
-               f"epsilon_min must be a probability in [0, 1], got {self.epsilon_min!r}")
-        _check(0.0 < self.epsilon_decay <= 1.0,
-               f"epsilon_decay must be in (0, 1], got {self.epsilon_decay!r}")
-        _check(self.batch_size <= self.replay_capacity,
-               f"batch_size ({self.batch_size}) must not exceed replay_capacity "
-               f"({self.replay_capacity})")
-        _check(self.learning_starts >= self.batch_size or self.learning_starts >= 1,
-               "learning_starts must be >= 1")
-        _check(self.target_update in ("steps", "per_episode"),
-               f"target_update must be 'steps' or 'per_episode', got {self.target_update!r}")
+        _check(
+            0.0 <= self.epsilon_start <= 1.0,
+            f"epsilon_start must be a probability in [0, 1], got {self.epsilon_start!r}",
+        )
+        _check(
+            0.0 <= self.epsilon_min <= 1.0,
+            f"epsilon_min must be a probability in [0, 1], got {self.epsilon_min!r}",
+        )
+        _check(
+            0.0 < self.epsilon_decay <= 1.0,
+            f"epsilon_decay must be in (0, 1], got {self.epsilon_decay!r}",
+        )
+        _check(
+            self.batch_size <= self.replay_capacity,
+            f"batch_size ({self.batch_size}) must not exceed replay_capacity "
+            f"({self.replay_capacity})",
+        )
+        _check(
+            self.learning_starts >= self.batch_size or self.learning_starts >= 1,
+            "learning_starts must be >= 1",
+        )
+        _check(
+            self.target_update in ("steps", "per_episode"),
+            f"target_update must be 'steps' or 'per_episode', got {self.target_update!r}",
+        )
 
 
 # The paper's three methods: one agent, three configs.
@@ -151,15 +176,23 @@ class RunConfig:
     def __post_init__(self):
         for name in ("episodes", "eval_episodes", "snapshot_every"):
             value = getattr(self, name)
-            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-                   f"{name} must be an integer >= 1, got {value!r}")
+            _check(
+                isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                f"{name} must be an integer >= 1, got {value!r}",
+            )
         cps = tuple(self.checkpoints)
-        _check(len(cps) >= 1 and all(isinstance(c, int) and c >= 1 for c in cps),
-               f"checkpoints must be positive integers, got {cps!r}")
-        _check(all(a < b for a, b in zip(cps, cps[1:], strict=False)),
-               f"checkpoints must be strictly increasing, got {cps!r}")
-        _check(cps[-1] <= self.episodes,
-               f"checkpoints must not exceed episodes ({self.episodes}), got {cps!r}")
+        _check(
+            len(cps) >= 1 and all(isinstance(c, int) and c >= 1 for c in cps),
+            f"checkpoints must be positive integers, got {cps!r}",
+        )
+        _check(
+            all(a < b for a, b in zip(cps, cps[1:], strict=False)),
+            f"checkpoints must be strictly increasing, got {cps!r}",
+        )
+        _check(
+            cps[-1] <= self.episodes,
+            f"checkpoints must not exceed episodes ({self.episodes}), got {cps!r}",
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -47,11 +47,27 @@ def seed_streams(seed: int, stream: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([seed, stream])
 
 
+def td_targets(
+    reward: torch.Tensor, terminal: torch.Tensor, next_q_max: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Algorithm 1 line 13: y = r for a terminal next state, else r + gamma max_a' Q'(s', a').
+
+    ``terminal`` is 1 only for a collision; a time-limit truncation is 0 and bootstraps.
+    """
+    return reward + gamma * (1.0 - terminal) * next_q_max
+
+
 class DQNAgent:
     """Algorithm 1 for a list of seeds trained in lockstep."""
 
-    def __init__(self, config: AgentConfig, seeds: list[int], obs_dim: int, num_actions: int,
-                 device: str = "cpu"):
+    def __init__(
+        self,
+        config: AgentConfig,
+        seeds: list[int],
+        obs_dim: int,
+        num_actions: int,
+        device: str = "cpu",
+    ):
         self.config, self.seeds = config, list(seeds)
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.device = torch.device(device)
@@ -64,10 +80,12 @@ class DQNAgent:
         net_args = (config.network, obs_dim, num_actions, config.hidden, config.dropout)
         self.online = StackedQNetwork(*net_args, self.torch_gens).to(self.device)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
-        self.optimizer = StackedRMSprop(self.online.parameters(), config.learning_rate,
-                                        config.rmsprop_rho, config.rmsprop_eps)
-        self.replays = [ReplayMemory(config.replay_capacity, obs_dim, config.history)
-                        for _ in range(s)]
+        self.optimizer = StackedRMSprop(
+            self.online.parameters(), config.learning_rate, config.rmsprop_rho, config.rmsprop_eps
+        )
+        self.replays = [
+            ReplayMemory(config.replay_capacity, obs_dim, config.history) for _ in range(s)
+        ]
         self.epsilon = np.full(s, config.epsilon_start)
         self.t = np.zeros(s, dtype=np.int64)  # step within the episode (0 = first)
         self.prev_action = np.zeros(s, dtype=np.int64)
@@ -104,8 +122,9 @@ class DQNAgent:
         return actions, q.max(axis=1)
 
     # -- storing (lines 9-11) -----------------------------------------------------------------
-    def observe(self, k: int, action: int, reward: float, terminal: bool,
-                next_obs: np.ndarray) -> None:
+    def observe(
+        self, k: int, action: int, reward: float, terminal: bool, next_obs: np.ndarray
+    ) -> None:
         self.replays[k].add(action, reward, terminal, next_obs)
         self.prev_action[k] = action
         self.t[k] += 1
@@ -139,14 +158,19 @@ class DQNAgent:
         terminal = np.zeros((s, b), dtype=np.float32)
         for k in np.flatnonzero(ready):
             obs[k], action[k], reward[k], terminal[k], next_obs[k] = self.replays[k].sample(
-                b, self.rngs[k])
+                b, self.rngs[k]
+            )
         dev = self.device
         obs_t, next_t = torch.from_numpy(obs).to(dev), torch.from_numpy(next_obs).to(dev)
         masks = self._dropout_masks(b)
         with torch.no_grad():
             next_q = self.target(next_t).max(dim=2).values
-            y = torch.from_numpy(reward).to(dev) + cfg.gamma * (
-                1.0 - torch.from_numpy(terminal).to(dev)) * next_q
+            y = td_targets(
+                torch.from_numpy(reward).to(dev),
+                torch.from_numpy(terminal).to(dev),
+                next_q,
+                cfg.gamma,
+            )
         q = self.online(obs_t, masks)
         q_taken = q.gather(2, torch.from_numpy(action).to(dev)[..., None])[..., 0]
         per_seed = ((q_taken - y) ** 2).mean(dim=1)  # MSE per seed (S,)
@@ -167,8 +191,9 @@ class DQNAgent:
         p = self.config.dropout
         if self.config.network != "mlp" or p == 0.0:
             return None
-        keep = torch.stack([torch.rand((batch, self.config.hidden), generator=g) >= p
-                            for g in self.torch_gens])
+        keep = torch.stack(
+            [torch.rand((batch, self.config.hidden), generator=g) >= p for g in self.torch_gens]
+        )
         return (keep.to(torch.float32) / (1.0 - p)).to(self.device)
 
     # -- seeds leaving the batch, snapshots ---------------------------------------------------
@@ -184,8 +209,8 @@ class DQNAgent:
         for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):
             setattr(self, name, getattr(self, name)[indices])
 
-    def seed_state(self, k: int) -> tuple[dict, dict[str, np.ndarray]]:
-        """Everything seed k needs to continue: (tensors and scalars, replay arrays)."""
+    def seed_state(self, k: int) -> dict:
+        """Seed k's tensors and scalars (its replay memory is saved separately, in chunks)."""
         state = {
             "seed": self.seeds[k],
             "online": self.online.model_state(k),
@@ -199,9 +224,9 @@ class DQNAgent:
             "numpy_rng": self.rngs[k].bit_generator.state,
             "torch_rng": self.torch_gens[k].get_state(),
         }
-        return state, self.replays[k].state_dict()
+        return state
 
-    def load_seed_state(self, k: int, state: dict, replay: dict[str, np.ndarray]) -> None:
+    def load_seed_state(self, k: int, state: dict) -> None:
         if state["seed"] != self.seeds[k]:
             raise ValueError(f"snapshot of seed {state['seed']} loaded into seed {self.seeds[k]}")
         self.online.load_model_state(k, state["online"])
@@ -214,4 +239,3 @@ class DQNAgent:
         self.updates[k] = state["updates"]
         self.rngs[k].bit_generator.state = state["numpy_rng"]
         self.torch_gens[k].set_state(state["torch_rng"])
-        self.replays[k].load_state_dict(replay)

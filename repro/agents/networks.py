@@ -44,8 +44,15 @@ class StackedQNetwork(nn.Module):
     checkpoints are simple loops.
     """
 
-    def __init__(self, network: str, obs_dim: int, num_actions: int, hidden: int,
-                 dropout: float, generators: list[torch.Generator]):
+    def __init__(
+        self,
+        network: str,
+        obs_dim: int,
+        num_actions: int,
+        hidden: int,
+        dropout: float,
+        generators: list[torch.Generator],
+    ):
         super().__init__()
         if network not in ("mlp", "gru"):
             raise ValueError(f"network must be 'mlp' or 'gru', got {network!r}")
@@ -67,19 +74,27 @@ class StackedQNetwork(nn.Module):
         n_in, h, n_out = self.obs_dim, self.hidden, self.num_actions
         if self.network == "mlp":
             return {
-                "w1": lecun_uniform((n_in, h), n_in, g), "b1": torch.zeros(1, h),
-                "w2": lecun_uniform((h, h), h, g), "b2": torch.zeros(1, h),
-                "w3": lecun_uniform((h, n_out), h, g), "b3": torch.zeros(1, n_out),
+                "w1": lecun_uniform((n_in, h), n_in, g),
+                "b1": torch.zeros(1, h),
+                "w2": lecun_uniform((h, h), h, g),
+                "b2": torch.zeros(1, h),
+                "w3": lecun_uniform((h, n_out), h, g),
+                "b3": torch.zeros(1, n_out),
             }
         # Gate order (reset, update, new) as torch.nn.GRU; reset applied after the recurrent
         # product (Keras reset_after=True, the TF2 default).
         w_hh = torch.cat([orthogonal(h, h, g) for _ in range(3)], dim=1)
         return {
-            "w_in": lecun_uniform((n_in, h), n_in, g), "b_in": torch.zeros(1, h),
-            "w_ih": glorot_uniform((h, 3 * h), h, 3 * h, g), "b_ih": torch.zeros(1, 3 * h),
-            "w_hh": w_hh, "b_hh": torch.zeros(1, 3 * h),
-            "w1": lecun_uniform((h, h), h, g), "b1": torch.zeros(1, h),
-            "w2": lecun_uniform((h, n_out), h, g), "b2": torch.zeros(1, n_out),
+            "w_in": lecun_uniform((n_in, h), n_in, g),
+            "b_in": torch.zeros(1, h),
+            "w_ih": glorot_uniform((h, 3 * h), h, 3 * h, g),
+            "b_ih": torch.zeros(1, 3 * h),
+            "w_hh": w_hh,
+            "b_hh": torch.zeros(1, 3 * h),
+            "w1": lecun_uniform((h, h), h, g),
+            "b1": torch.zeros(1, h),
+            "w2": lecun_uniform((h, n_out), h, g),
+            "b2": torch.zeros(1, n_out),
         }
 
     def forward(self, windows: torch.Tensor, dropout_masks: torch.Tensor | None = None):
@@ -130,12 +145,16 @@ class StackedQNetwork(nn.Module):
     def load_model_state(self, k: int, state: dict[str, torch.Tensor]) -> None:
         expected = set(self.names)
         if set(state) != expected:
-            raise ValueError(f"checkpoint parameters {sorted(state)} do not match "
-                             f"the {self.network} network {sorted(expected)}")
+            raise ValueError(
+                f"checkpoint parameters {sorted(state)} do not match "
+                f"the {self.network} network {sorted(expected)}"
+            )
         for name, p in self.named_parameters():
             if state[name].shape != p.shape[1:]:
-                raise ValueError(f"parameter {name}: shape {tuple(state[name].shape)} "
-                                 f"!= expected {tuple(p.shape[1:])}")
+                raise ValueError(
+                    f"parameter {name}: shape {tuple(state[name].shape)} "
+                    f"!= expected {tuple(p.shape[1:])}"
+                )
             p[k] = state[name]
 
     @torch.no_grad()

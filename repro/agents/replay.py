@@ -98,24 +98,31 @@ class ReplayMemory:
             self.obs[self._window_slots(rows + 1)],
         )
 
-    # -- snapshots (plain arrays: stored with np.savez, loaded with allow_pickle=False) --
-    def state_dict(self) -> dict[str, np.ndarray]:
-        n = min(self.rows, self.capacity)
-        return {
-            "obs": self.obs[:n], "action": self.action[:n], "reward": self.reward[:n],
-            "terminal": self.terminal[:n], "is_transition": self.is_transition[:n],
-            "step": self.step[:n],
-            "counters": np.array([self.rows, self.transitions, self.capacity], dtype=np.int64),
-        }
+    # -- snapshots: rows are append-only, so a snapshot stores only the rows added since the
+    # previous one (plain arrays, saved with np.savez and loaded with allow_pickle=False).
+    FIELDS = ("obs", "action", "reward", "terminal", "is_transition", "step")
 
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        rows, transitions, capacity = (int(v) for v in state["counters"])
-        if capacity != self.capacity:
-            raise ValueError(f"snapshot replay capacity {capacity} != configured {self.capacity}")
-        n = min(rows, capacity)
-        for name in ("obs", "action", "reward", "terminal", "is_transition", "step"):
-            if len(state[name]) != n:
-                raise ValueError(f"snapshot replay array {name!r} has {len(state[name])} rows, "
-                                 f"expected {n}")
-            getattr(self, name)[:n] = state[name]
-        self.rows, self.transitions = rows, transitions
+    def export_rows(self, start: int, end: int) -> dict[str, np.ndarray]:
+        """Copies of absolute rows [start, end), which must still be in the ring."""
+        if not (max(0, self.rows - self.capacity) <= start <= end <= self.rows):
+            raise ValueError(
+                f"rows [{start}, {end}) are not in the memory "
+                f"(holds [{max(0, self.rows - self.capacity)}, {self.rows}))"
+            )
+        slots = np.arange(start, end) % self.capacity
+        return {name: getattr(self, name)[slots] for name in self.FIELDS}
+
+    def import_rows(self, start: int, arrays: dict[str, np.ndarray]) -> None:
+        """Write rows exported by ``export_rows`` back at their absolute positions."""
+        n = len(arrays["obs"])
+        if start != self.rows:
+            raise ValueError(f"replay chunk starts at row {start}, expected {self.rows}")
+        if set(arrays) != set(self.FIELDS) or any(len(arrays[f]) != n for f in self.FIELDS):
+            raise ValueError("replay chunk has missing or ragged arrays")
+        slots = np.arange(start, start + n) % self.capacity
+        for name in self.FIELDS:
+            getattr(self, name)[slots] = arrays[name]
+        self.rows = start + n
+        oldest = max(0, self.rows - self.capacity)
+        held = np.arange(oldest, self.rows) % self.capacity
+        self.transitions = int(self.is_transition[held].sum())

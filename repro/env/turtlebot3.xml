@@ -2,9 +2,10 @@
   <!-- TurtleBot3 Burger-sized differential drive in the ROBOTIS stage-1 arena.
        Stage obstacles are appended by navigation.py at the OBSTACLES marker. -->
   <compiler angle="radian" autolimits="true"/>
-  <!-- implicitfast treats the velocity actuators' damping implicitly: stiff wheel
-       servos stay stable at this timestep. -->
-  <option timestep="0.005" integrator="implicitfast"/>
+  <!-- 10 ms steps: 20 substeps per 0.2 s control step. implicitfast treats the wheel
+       servos' damping implicitly; impratio 10 stiffens friction so wheels do not creep
+       sideways in turns (yaw rates track to <0.1%). -->
+  <option timestep="0.01" integrator="implicitfast" impratio="10"/>
 
   <visual>
     <global offwidth="640" offheight="640"/>
@@ -51,8 +52,6 @@
       <site name="goal" type="box" size="0.08 0.08 0.002" rgba="0.9 0.1 0.1 1"/>
     </body>
 
-    <!-- OBSTACLES -->
-
     <!-- The body frame sits on the wheel axle midpoint (ROS base_footprint in x, y). -->
     <body name="base" childclass="robot" pos="0 0 0.033">
       <freejoint name="root"/>
@@ -61,16 +60,19 @@
       <geom name="lidar_head" type="cylinder" pos="-0.032 0 0.139" size="0.035 0.02" mass="0.114"
             contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
       <!-- Frictionless ball caster: it only carries weight, so wheel speeds alone set motion. -->
-      <geom name="caster" type="sphere" pos="-0.081 0 -0.023" size="0.01" mass="0.01" condim="1" priority="1"
-            rgba="0.5 0.5 0.5 1"/>
+      <!-- priority makes the caster's condim 1 win over the floor's condim 3. -->
+      <geom name="caster" type="sphere" pos="-0.081 0 -0.023" size="0.01" mass="0.01" condim="1"
+            priority="1" rgba="0.5 0.5 0.5 1"/>
       <body name="wheel_left" pos="0 0.08 0">
         <joint name="wheel_left" type="hinge" axis="0 1 0"/>
-        <geom name="wheel_left" type="cylinder" size="0.033 0.009" zaxis="0 1 0" mass="0.0285"
+        <!-- A thin ellipsoid rather than a cylinder: one contact point on the wheel's
+             mid-plane, so the track is exactly 0.160 m (cylinder edge contacts scrub). -->
+        <geom name="wheel_left" type="ellipsoid" size="0.033 0.009 0.033" mass="0.0285"
               material="wheel"/>
       </body>
       <body name="wheel_right" pos="0 -0.08 0">
         <joint name="wheel_right" type="hinge" axis="0 1 0"/>
-        <geom name="wheel_right" type="cylinder" size="0.033 0.009" zaxis="0 1 0" mass="0.0285"
+        <geom name="wheel_right" type="ellipsoid" size="0.033 0.009 0.033" mass="0.0285"
               material="wheel"/>
       </body>
       <!-- LDS-01 mount: x = -0.032, 0.182 m above ground. Beam k points k*15 deg CCW. -->
@@ -100,6 +102,8 @@
       <site name="lidar_22" pos="-0.032 0 0.149" zaxis="0.8660254038 -0.5 0"/>
       <site name="lidar_23" pos="-0.032 0 0.149" zaxis="0.9659258263 -0.2588190451 0"/>
     </body>
+
+    <!-- OBSTACLES -->
   </worldbody>
 
   <actuator>

@@ -33,8 +33,6 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     table = table_iv(ds, per_seed)
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
-    atomic_write_text(
-        tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings)
-    )
+    atomic_write_text(tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings))
     make_figures(ds, table, per_seed, Path(figures_dir))
     return warnings

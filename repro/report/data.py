@@ -53,7 +53,9 @@ _PATHS_FILE = re.compile(r"^paths_(\d+)\.csv$")
 
 
 def method_sort_key(method: str) -> tuple[int, str]:
-    return (METHOD_ORDER.index(method), "") if method in METHOD_ORDER else (len(METHOD_ORDER), method)
+    return (
+        (METHOD_ORDER.index(method), "") if method in METHOD_ORDER else (len(METHOD_ORDER), method)
+    )
 
 
 def method_label(method: str) -> str:

@@ -90,12 +90,15 @@ def mean_band(matrix: pd.DataFrame, confidence: float = 0.95):
 
 def curve_figure(ds: Dataset, column: str, ylabel: str, title: str):
     methods = panel_methods(ds)
-    n_max = max(
-        (len(r.episodes) for r in ds.runs.values() if r.episodes is not None), default=0
-    )
+    n_max = max((len(r.episodes) for r in ds.runs.values() if r.episodes is not None), default=0)
     window = smoothing_window(n_max)
     fig, axes = plt.subplots(
-        1, len(methods), figsize=(5.0 * len(methods), 4.0), sharey=True, squeeze=False
+        1,
+        len(methods),
+        figsize=(5.0 * len(methods), 4.0),
+        sharey=True,
+        squeeze=False,
+        layout="constrained",
     )
     for i, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
         color = method_color(method)
@@ -120,14 +123,13 @@ def curve_figure(ds: Dataset, column: str, ylabel: str, title: str):
         f"{title}; band: per-episode 95% Student-t interval over seeds of the smoothed curves",
         fontsize=10,
     )
-    fig.tight_layout()
     return fig
 
 
 def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
     """Success rate and time to goal vs training episodes: mean over seeds with 95% bootstrap
     CI bars, per-seed dots, and the paper's Table IV values (dashed, hollow markers)."""
-    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
     methods = [m for m in ds.methods if m in table["method"].values]
     span = (max(ds.checkpoints) - min(ds.checkpoints)) if ds.checkpoints else 0
     step = 0.012 * span if span else 0.05  # spread methods so bars do not overlap
@@ -137,11 +139,23 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
         rows = table[table["method"] == method]
         ps = per_seed[per_seed["method"] == method] if len(per_seed) else per_seed
         for ax, col, scale, lo, hi, paper in (
-            (ax_s, "success_rate", 100.0, "success_rate_ci_low", "success_rate_ci_high",
-             "paper_success_rate"),
-            (ax_t, "time_to_goal_s", 1.0, "time_to_goal_ci_low", "time_to_goal_ci_high",
-             "paper_time_to_goal_s"),
-        ):  # fmt: skip
+            (
+                ax_s,
+                "success_rate",
+                100.0,
+                "success_rate_ci_low",
+                "success_rate_ci_high",
+                "paper_success_rate",
+            ),
+            (
+                ax_t,
+                "time_to_goal_s",
+                1.0,
+                "time_to_goal_ci_low",
+                "time_to_goal_ci_high",
+                "paper_time_to_goal_s",
+            ),
+        ):
             x = rows["episodes"].to_numpy(dtype=float) + off
             y = rows[col].to_numpy(dtype=float) * scale
             yerr = np.vstack(
@@ -151,16 +165,38 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
                 ]
             )
             yerr = np.nan_to_num(yerr, nan=0.0)
-            ax.errorbar(x, y, yerr=yerr, color=color, marker="o", capsize=3, lw=1.5,
-                        label=f"{method_label(method)} (ours)")  # fmt: skip
+            ax.errorbar(
+                x,
+                y,
+                yerr=yerr,
+                color=color,
+                marker="o",
+                capsize=3,
+                lw=1.5,
+                label=f"{method_label(method)} (ours)",
+            )
             if len(ps):
-                ax.scatter(ps["episodes"].to_numpy(dtype=float) + off,
-                           ps[col].to_numpy(dtype=float) * scale,
-                           s=8, color=color, alpha=0.4, lw=0)  # fmt: skip
+                ax.scatter(
+                    ps["episodes"].to_numpy(dtype=float) + off,
+                    ps[col].to_numpy(dtype=float) * scale,
+                    s=8,
+                    color=color,
+                    alpha=0.4,
+                    lw=0,
+                )
             py = rows[paper].to_numpy(dtype=float) * scale
             if np.isfinite(py).any():
-                ax.plot(rows["episodes"], py, ls="--", marker="s", mfc="none", color=color,
-                        lw=1, alpha=0.8, label=f"{method_label(method)} (paper)")  # fmt: skip
+                ax.plot(
+                    rows["episodes"],
+                    py,
+                    ls="--",
+                    marker="s",
+                    mfc="none",
+                    color=color,
+                    lw=1,
+                    alpha=0.8,
+                    label=f"{method_label(method)} (paper)",
+                )
     ax_s.set_ylabel("evaluation success rate (%)")
     ax_s.set_ylim(-2, 102)
     ax_t.set_ylabel("time to goal over successful cases (s)")
@@ -174,7 +210,6 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
         "Mean over seeds, 95% percentile bootstrap CI over seeds (bars), seeds (dots)",
         fontsize=10,
     )
-    fig.tight_layout()
     return fig
 
 
@@ -193,12 +228,21 @@ def _pick_paths(ds: Dataset, method: str, checkpoint: int | None):
 def trajectory_figure(ds: Dataset):
     methods = [m for m in panel_methods(ds) if m in ds.methods or m in METHOD_ORDER]
     last = max(ds.checkpoints) if ds.checkpoints else None
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.9), squeeze=False)
-    colors = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
+    fig, axes = plt.subplots(
+        1, len(methods), figsize=(4.6 * len(methods), 5.6), squeeze=False, layout="constrained"
+    )
+    colors = {"success": "tab:green", "collision": "tab:red", "failed, no collision": "tab:orange"}
     for i, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
         ax.add_patch(
-            Rectangle((-ARENA_HALF, -ARENA_HALF), 2 * ARENA_HALF, 2 * ARENA_HALF,
-                      fill=False, lw=2, color="0.2")  # fmt: skip
+            Rectangle(
+                (-ARENA_HALF, -ARENA_HALF),
+                2 * ARENA_HALF,
+                2 * ARENA_HALF,
+                fill=False,
+                lw=2,
+                color="0.2",
+            )
+        )
         ax.set_xlim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
         ax.set_ylim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
         ax.set_aspect("equal")
@@ -217,15 +261,26 @@ def trajectory_figure(ds: Dataset):
         n_ok = 0
         for case, g in paths[paths["case"].isin(cases)].groupby("case", sort=True):
             g = g.sort_values("step")
-            kind = "timeout"
+            kind = "failed, no collision"
             if info is not None and case in info.index:
                 row = info.loc[case]
                 kind = (
-                    "success" if row["success"] == 1 else "collision" if row["collided"] == 1
-                    else "timeout"
-                )  # fmt: skip
-                ax.plot(row["goal_x"], row["goal_y"], marker="X", ms=7, color=colors[kind],
-                        mec="black", mew=0.5, zorder=4)  # fmt: skip
+                    "success"
+                    if row["success"] == 1
+                    else "collision"
+                    if row["collided"] == 1
+                    else "failed, no collision"
+                )
+                ax.plot(
+                    row["goal_x"],
+                    row["goal_y"],
+                    marker="X",
+                    ms=7,
+                    color=colors[kind],
+                    mec="black",
+                    mew=0.5,
+                    zorder=4,
+                )
             n_ok += kind == "success"
             ax.plot(g["x"], g["y"], color=colors[kind], lw=1.0, alpha=0.8)
         ckpt_note = "" if ckpt == last else " (latest available)"
@@ -239,12 +294,11 @@ def trajectory_figure(ds: Dataset):
         Line2D([], [], ls="", marker="X", color="0.5", mec="black", label="goal"),
         Line2D([], [], ls="", marker="*", ms=12, color="black", label="start (0, 0)"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
     fig.suptitle(
         f"Evaluation trajectories (first {TRAJECTORY_CASES} cases), arena walls at ±{ARENA_HALF} m",
         fontsize=10,
     )
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
     return fig
 
 
@@ -254,15 +308,26 @@ def make_figures(
     figures_dir = Path(figures_dir)
     written: list[Path] = []
     jobs = [
-        ("fig6_total_reward", ("png", "pdf"),
-         lambda: curve_figure(ds, "total_reward", "total reward",
-                              "Fig. 6: total reward per episode")),
-        ("fig7_max_q", ("png", "pdf"),
-         lambda: curve_figure(ds, "mean_max_q", "max Q (mean over the episode's steps)",
-                              "Fig. 7: max Q-value per episode")),
+        (
+            "fig6_total_reward",
+            ("png", "pdf"),
+            lambda: curve_figure(
+                ds, "total_reward", "total reward", "Fig. 6: total reward per episode"
+            ),
+        ),
+        (
+            "fig7_max_q",
+            ("png", "pdf"),
+            lambda: curve_figure(
+                ds,
+                "mean_max_q",
+                "max Q (mean over the episode's steps)",
+                "Fig. 7: max Q-value per episode",
+            ),
+        ),
         ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed)),
         ("trajectories", ("png",), lambda: trajectory_figure(ds)),
-    ]  # fmt: skip
+    ]
     for name, fmts, build in jobs:
         fig = build()
         try:

@@ -111,9 +111,7 @@ def cohens_d(a: Sequence[float], b: Sequence[float]) -> float:
     x, y = _clean(a), _clean(b)
     if x.size < 2 or y.size < 2:
         return math.nan
-    pooled = ((x.size - 1) * x.var(ddof=1) + (y.size - 1) * y.var(ddof=1)) / (
-        x.size + y.size - 2
-    )
+    pooled = ((x.size - 1) * x.var(ddof=1) + (y.size - 1) * y.var(ddof=1)) / (x.size + y.size - 2)
     diff = float(x.mean() - y.mean())
     if pooled == 0:
         return math.nan if diff == 0 else math.copysign(math.inf, diff)

@@ -142,8 +142,12 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
     return frame
 
 
-def _f(x: float, fmt: str, empty: str = "–") -> str:
-    return empty if x is None or not np.isfinite(x) else format(x, fmt)
+def _f(x: float, fmt: str, unit: str = "") -> str:
+    return "–" if x is None or not np.isfinite(x) else format(x, fmt) + unit
+
+
+def _pct(x: float) -> str:
+    return _f(100 * x, ".1f", unit="%")
 
 
 def _ci(lo: float, hi: float, fmt: str) -> str:
@@ -175,15 +179,11 @@ def table_iv_markdown(
         note = ""
         if r.seeds < n_expected:
             note = f"incomplete ({r.seeds}/{n_expected} seeds)"
-        sr = _f(100 * r.success_rate, ".1f") + (
-            "%" + _ci(100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f")
-            if np.isfinite(r.success_rate)
-            else ""
+        sr = _pct(r.success_rate) + _ci(
+            100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
         )
         tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
-        psr = _f(100 * r.paper_success_rate, ".0f") + (
-            "%" if np.isfinite(r.paper_success_rate) else ""
-        )
+        psr = _f(100 * r.paper_success_rate, ".0f", unit="%")
         out.append(
             f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
             f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
@@ -206,23 +206,26 @@ def table_iv_markdown(
             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for r in pw.itertuples(index=False):
-            diff = 100 * (r.mean_b - r.mean_a)
             out.append(
-                f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {_f(100 * r.mean_a, '.1f')}% "
-                f"| {_f(100 * r.mean_b, '.1f')}% | {_f(diff, '+.1f')} pp | {_f(r.t, '.2f')} "
+                f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {_pct(r.mean_a)} | {_pct(r.mean_b)} "
+                f"| {_f(100 * (r.mean_b - r.mean_a), '+.1f', unit=' pp')} | {_f(r.t, '.2f')} "
                 f"| {_f(r.p, '.3g')} | {_f(r.p_holm, '.3g')} | {_f(r.cohens_d, '.2f')} "
                 f"| {_f(r.prob_improvement, '.2f')} | {_f(r.detectable_d, '.2f')} |"
             )
         n = int(pw[["n_a", "n_b"]].min(axis=1).min()) if len(pw) else 0
-        d_n = stats.detectable_effect_size(n)
-        out += [
-            "",
-            f"With {n} seeds per group only large effects are detectable: 80% power at "
-            f"alpha = 0.05 needs Cohen's d >= {_f(d_n, '.2f')} "
-            f"(for reference, d = 2 needs {stats.required_seeds(2.0)} seeds per group, "
-            f"d = 1.5 needs {stats.required_seeds(1.5)}, d = 1 needs {stats.required_seeds(1.0)}). "
-            "A non-significant difference here is therefore weak evidence of no difference.",
-        ]
+        refs = (
+            f"for reference, d = 2 needs {stats.required_seeds(2.0)} seeds per group, "
+            f"d = 1.5 needs {stats.required_seeds(1.5)}, d = 1 needs {stats.required_seeds(1.0)}"
+        )
+        out.append("")
+        if n >= 2:
+            out.append(
+                f"With {n} seeds per group only large effects are detectable: 80% power at "
+                f"alpha = 0.05 needs Cohen's d >= {stats.detectable_effect_size(n):.2f} ({refs}). "
+                "A non-significant difference here is therefore weak evidence of no difference."
+            )
+        else:
+            out.append(f"Fewer than 2 seeds in some group: no test is possible ({refs}).")
 
     out += ["", "## Per-seed success rates", ""]
     seeds = sorted(per_seed["seed"].unique()) if len(per_seed) else []
@@ -232,10 +235,9 @@ def table_iv_markdown(
         for ckpt in ds.checkpoints:
             sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
             by_seed = dict(zip(sel["seed"], sel["success_rate"], strict=True))
-            cells = [_f(100 * by_seed[s], ".0f") + "%" if s in by_seed else "–" for s in seeds]
+            cells = [_f(100 * by_seed.get(s, np.nan), ".0f", unit="%") for s in seeds]
             out.append(f"| {method} | {ckpt} | " + " | ".join(cells) + " |")
 
     if warnings:
         out += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
     return "\n".join(out) + "\n"
-

@@ -1,0 +1,301 @@
+"""``python -m repro <command>``: train, evaluate, reproduce, figures, smoke.
+
+Bad input gets a one-line error and exit status 2 (argparse convention); nothing already
+written is touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from repro.config import METHODS, ConfigError, make_run_config
+
+
+class UsageError(Exception):
+    pass
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0,1,2' or '0-4' (inclusive) or a mix ('0-2,7'); non-negative, no duplicates."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                lo, hi = part.split("-", 1)
+                lo, hi = int(lo), int(hi)
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"invalid seeds {text!r}: expected non-negative integers like '0,1,2' or '0-4'"
+        ) from None
+    if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds) or not seeds:
+        raise argparse.ArgumentTypeError(
+            f"invalid seeds {text!r}: seeds must be distinct non-negative integers"
+        )
+    return seeds
+
+
+def parse_positive_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"invalid list {text!r}: expected positive integers like '500,1000,3000'"
+        ) from None
+    if not values or any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"invalid list {text!r}: values must be >= 1")
+    return values
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def parse_methods(text: str) -> list[str]:
+    methods = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {unknown or text!r}; choose from {', '.join(METHODS)}"
+        )
+    return methods
+
+
+def existing_dir(text: str) -> Path:
+    path = Path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"directory {text!r} does not exist")
+    return path
+
+
+def _run_options(args) -> dict:
+    """Run-config overrides from --config FILE and the command-line flags."""
+    options: dict = {}
+    if getattr(args, "config", None):
+        try:
+            options = json.loads(Path(args.config).read_text())
+        except (OSError, ValueError) as e:
+            raise UsageError(f"cannot read config file {args.config!r}: {e}") from None
+        if not isinstance(options, dict):
+            raise UsageError(f"config file {args.config!r} must hold a JSON object")
+    checkpoints = args.checkpoints
+    episodes = args.episodes if args.episodes is not None else max(checkpoints)
+    options.update(
+        episodes=episodes, checkpoints=tuple(checkpoints), eval_episodes=args.eval_episodes
+    )
+    if getattr(args, "snapshot_every", None):
+        options["snapshot_every"] = args.snapshot_every
+    return options
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="training episodes (default: the last checkpoint)",
+    )
+    p.add_argument(
+        "--checkpoints",
+        type=parse_positive_list,
+        default=[500, 1000, 3000],
+        help="episodes at which to save and evaluate (default 500,1000,3000)",
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=positive_int,
+        default=100,
+        help="fixed evaluation cases per checkpoint (default 100)",
+    )
+    p.add_argument(
+        "--snapshot-every",
+        type=positive_int,
+        default=None,
+        help="episodes between resume snapshots (default 100)",
+    )
+    p.add_argument(
+        "--config",
+        help='JSON file of run-config overrides (e.g. {"agent": {"target_update": "per_episode"}})',
+    )
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m repro", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train one method for some seeds (in lockstep)")
+    p.add_argument("--method", required=True, choices=list(METHODS))
+    p.add_argument("--seeds", type=parse_seeds, default=[0])
+    p.add_argument("--out", default="data/runs", help="runs directory (default data/runs)")
+    p.add_argument("--no-progress", action="store_true")
+    _add_run_args(p)
+
+    p = sub.add_parser("evaluate", help="evaluate a saved checkpoint on the fixed cases")
+    p.add_argument("--run", type=existing_dir, required=True, help="a run directory")
+    p.add_argument("--checkpoint", type=positive_int, required=True)
+    p.add_argument("--episodes", type=positive_int, default=100)
+    p.add_argument("--out", help="output CSV (default <run>/evaluations/eval_<ckpt>_<n>.csv)")
+    p.add_argument("--device", default="cpu")
+
+    p = sub.add_parser("reproduce", help="the whole grid: methods x seeds, then figures")
+    p.add_argument("--methods", type=parse_methods, default=list(METHODS))
+    p.add_argument("--seeds", type=parse_seeds, default=list(range(5)))
+    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
+    p.add_argument("--data", default="data")
+    p.add_argument("--executor", choices=["local", "slurm", "submitit-local"], default="local")
+    p.add_argument("--partition", help="SLURM partition")
+    p.add_argument("--time", type=positive_int, default=240, help="SLURM time limit, minutes")
+    p.add_argument("--cpus", type=positive_int, default=1, help="SLURM cpus per task")
+    p.add_argument(
+        "--group-size",
+        type=positive_int,
+        default=None,
+        help="seeds per lockstep group (default: chosen by the cost model)",
+    )
+    p.add_argument("--no-progress", action="store_true")
+    _add_run_args(p)
+
+    p = sub.add_parser("figures", help="Fig. 6/7, success rate, trajectories, Table IV")
+    p.add_argument("--data", type=existing_dir, default="data")
+    p.add_argument("--figures", default="figures")
+    p.add_argument("--tables", default="paper_tables")
+
+    p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
+    p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (ConfigError, UsageError) as e:
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
+    except Exception as e:
+        from repro.artifacts import CorruptFileError
+
+        if isinstance(e, (CorruptFileError, FileNotFoundError)):
+            parser.exit(2, f"{parser.prog}: error: {e}\n")
+        raise
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from repro.train import train
+
+    torch.set_num_threads(1)
+    config = make_run_config(args.method, **_run_options(args))
+    dirs = train(config, args.seeds, args.out, device=args.device, progress=not args.no_progress)
+    for d in dirs:
+        print(d)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import torch
+
+    from repro import artifacts
+    from repro.evaluate import evaluate, make_cases, summarize
+    from repro.train import load_checkpoint
+
+    torch.set_num_threads(1)
+    path = args.run / f"checkpoint_{args.checkpoint}.pt"
+    if not path.exists():
+        available = sorted(p.name for p in args.run.glob("checkpoint_*.pt"))
+        raise UsageError(f"no checkpoint {path}; available: {', '.join(available) or 'none'}")
+    config, net, meta = load_checkpoint(path, device=args.device)
+    cases = make_cases(config.task, args.episodes, config.eval_seed)
+    ((results, _paths),) = evaluate(net, config.agent, config.task, cases, config.eval_seed)
+    out = (
+        Path(args.out)
+        if args.out
+        else (args.run / "evaluations" / f"eval_{args.checkpoint}_{args.episodes}.csv")
+    )
+    artifacts.atomic_write_csv(out, results)
+    s = summarize(results)
+    print(
+        f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint}: success rate {s['success_rate']:.2f}, "
+        f"time to goal {s['time_to_goal_s']:.2f} s, collisions {s['collision_rate']:.2f} "
+        f"over {args.episodes} cases -> {out}"
+    )
+    recorded = args.run / f"eval_{args.checkpoint}.csv"
+    if recorded.exists() and args.episodes == config.eval_episodes:
+        same = recorded.read_bytes() == out.read_bytes()
+        print(f"recorded evaluation {recorded}: {'identical' if same else 'DIFFERENT'}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from repro import artifacts
+    from repro.grid import run_grid
+
+    options = _run_options(args)
+    configs = [make_run_config(m, **options) for m in args.methods]
+    data = Path(args.data)
+    grid = {
+        "methods": args.methods,
+        "seeds": args.seeds,
+        "episodes": options["episodes"],
+        "checkpoints": list(options["checkpoints"]),
+        "eval_episodes": options["eval_episodes"],
+    }
+    artifacts.atomic_write_json(data / "grid.json", grid)
+    failures = run_grid(
+        configs,
+        args.seeds,
+        data / "runs",
+        jobs=args.jobs,
+        executor=args.executor,
+        device=args.device,
+        group_size=args.group_size,
+        slurm={"partition": args.partition, "time": args.time, "cpus": args.cpus},
+        progress=not args.no_progress,
+    )
+    if failures:
+        print(f"{len(failures)} run group(s) failed:", file=sys.stderr)
+        for f in failures:
+            print("  " + f.splitlines()[0], file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_figures(args) -> int:
+    from repro.report import make_all
+
+    make_all(args.data, args.figures, args.tables)
+    return 0
+
+
+def cmd_smoke(args) -> int:
+    from repro.smoke import run_smoke
+
+    return run_smoke(args.dir)
+
+
+COMMANDS = {
+    "train": cmd_train,
+    "evaluate": cmd_evaluate,
+    "reproduce": cmd_reproduce,
+    "figures": cmd_figures,
+    "smoke": cmd_smoke,
+}
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,623 @@
+"""TurtleBot3 LiDAR navigation (the ROBOTIS `turtlebot3_machine_learning` stages) in MuJoCo.
+
+A Burger-sized differential-drive robot with a 24-beam LiDAR must reach goals spawned on a
+grid in a walled square arena, the testbed of Kim, Nengroo & Har, "Reinforcement Learning
+for Navigation of Mobile Robot with LiDAR". One control step is one LiDAR frame (0.2 s).
+
+Stages: 1 walls only (the paper's testbed); 2 adds four static cylinders at (+-0.6, +-0.6);
+3 rotates those cylinders about the origin at 0.5 rad/s.
+
+Actions (ROBOTIS order, which the reward is indexed by): action i turns at
+``ANGULAR_VELOCITIES[i] = (+1.5, +0.75, 0, -0.75, -1.5)[i]`` rad/s at a constant 0.15 m/s.
+The paper's Table II lists the same set with -1.5 first and prints -1.5 for action 5 too;
+that is a typo (the set is symmetric), and its order is the mirror image of this one.
+"""
+
+import collections
+import math
+import os
+
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+_XML_PATH = os.path.join(os.path.dirname(__file__), "turtlebot3.xml")
+
+# Timing: one control step = one 5 Hz LiDAR frame; 20 physics substeps of 10 ms each.
+CONTROL_TIMESTEP = 0.2
+PHYSICS_TIMESTEP = 0.01
+DEFAULT_TIME_LIMIT = 50.0
+
+# Robot (TurtleBot3 Burger) and action set.
+WHEEL_RADIUS = 0.033
+WHEEL_SEPARATION = 0.160
+LINEAR_VELOCITY = 0.15
+ANGULAR_VELOCITIES = (1.5, 0.75, 0.0, -0.75, -1.5)
+NUM_ACTIONS = len(ANGULAR_VELOCITIES)
+
+# LiDAR (LDS-01 as used by the ROBOTIS example: 24 of its 360 beams).
+NUM_BEAMS = 24
+LIDAR_MIN_RANGE = 0.12
+LIDAR_MAX_RANGE = 3.5
+LIDAR_OFFSET = (-0.032, 0.0)  # mount position in the robot frame (x, y), metres
+OBS_DIM = NUM_BEAMS + 2
+
+# Arena and goals (ROBOTIS stage 1 respawn rules).
+ARENA_HALF_WIDTH = 1.85  # free space is [-1.85, 1.85]^2
+OBSTACLE_POSITIONS = ((0.6, 0.6), (0.6, -0.6), (-0.6, 0.6), (-0.6, -0.6))
+OBSTACLE_RADIUS = 0.15
+OBSTACLE_ANGULAR_VELOCITY = 0.5  # stage 3, rad/s about the origin
+FIRST_GOAL = (0.6, 0.0)
+START_POSE = (0.0, 0.0, 0.0)
+STAGES = (1, 2, 3)
+
+DEFAULT_TASK_OPTIONS = {
+    # Gaussian range noise (m) of the Gazebo LDS-01 model the paper trained with.
+    "lidar_noise": 0.01,
+    # The paper's text; the ROBOTIS code used -200.
+    "collision_penalty": -100.0,
+    "goal_reward": 200.0,
+    # Goal reached when the true distance is below this (m).
+    "goal_radius": 0.20,
+    # Collision when the smallest noise-free beam is below this (m), or on wall contact.
+    "collision_range": 0.13,
+}
+
+# Wheel speed commands (rad/s) per action: w_l = (v - w L/2) / r, w_r = (v + w L/2) / r.
+_WHEEL_SPEEDS = tuple(
+    (
+        (LINEAR_VELOCITY - w * WHEEL_SEPARATION / 2) / WHEEL_RADIUS,
+        (LINEAR_VELOCITY + w * WHEEL_SEPARATION / 2) / WHEEL_RADIUS,
+    )
+    for w in ANGULAR_VELOCITIES
+)
+_SENSOR_BIT = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(angle):
+    """Wraps an angle to [-pi, pi] (float in, float out)."""
+    return (angle + math.pi) % _TWO_PI - math.pi
+
+
+def _stage_obstacles_xml(stage):
+    """MJCF for the stage's cylinders: static world geoms (2) or a spinning body (3)."""
+    if stage == 1:
+        return ""
+    # Cylinders float 1 mm above the floor: in stage 3 they must not rub on it.
+    geoms = "\n".join(
+        f'      <geom name="obstacle_{i}" class="env" type="cylinder" pos="{x} {y} 0.251" '
+        f'size="{OBSTACLE_RADIUS} 0.25" material="obstacle"/>'
+        for i, (x, y) in enumerate(OBSTACLE_POSITIONS)
+    )
+    if stage == 2:
+        return f'    <body name="obstacles">\n{geoms}\n    </body>'
+    # A frictionless vertical hinge with a huge armature spins at constant speed: nothing
+    # exerts torque about it, and a bump from the robot (which ends the episode) barely
+    # changes it. Cheaper than moving mocap bodies every substep.
+    return (
+        '    <body name="obstacles">\n'
+        '      <joint name="obstacles" type="hinge" axis="0 0 1" armature="1000"/>\n'
+        f"{geoms}\n    </body>"
+    )
+
+
+def get_model_xml(stage=1):
+    """Returns the MJCF string of the given stage."""
+    _check_stage(stage)
+    with open(_XML_PATH) as f:
+        xml = f.read()
+    return xml.replace("<!-- OBSTACLES -->", _stage_obstacles_xml(stage))
+
+
+def _check_stage(stage):
+    if isinstance(stage, bool) or stage not in STAGES:
+        raise ValueError(f"Unknown stage {stage!r}; allowed stages are {STAGES}.")
+
+
+def _check_task_options(task_options):
+    unknown = sorted(set(task_options) - set(DEFAULT_TASK_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"Unknown task option(s) {unknown}; allowed options are "
+            f"{sorted(DEFAULT_TASK_OPTIONS)}."
+        )
+    options = dict(DEFAULT_TASK_OPTIONS)
+    for key, value in task_options.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            raise ValueError(f"Task option {key!r} must be a real number, got {value!r}.")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"Task option {key!r} must be finite, got {value!r}.")
+        options[key] = value
+    for key in ("lidar_noise", "goal_radius", "collision_range"):
+        if options[key] < 0:
+            raise ValueError(f"Task option {key!r} must be >= 0, got {options[key]!r}.")
+    return options
+
+
+def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, **task_options):
+    """Returns the navigation `control.Environment` of a stage.
+
+    Args:
+      stage: 1 (walls), 2 (static cylinders) or 3 (rotating cylinders).
+      seed: seed or `np.random.RandomState` of the task (goal sampling, LiDAR noise).
+      time_limit: episode length in seconds (50 s = 250 control steps); ends with discount 1.
+      **task_options: overrides of `DEFAULT_TASK_OPTIONS` (lidar_noise, collision_penalty,
+        goal_reward, goal_radius, collision_range).
+
+    Raises:
+      ValueError: on an unknown stage or task option.
+    """
+    _check_stage(stage)
+    options = _check_task_options(task_options)
+    physics = Physics.from_xml_string(get_model_xml(stage))
+    task = Navigation(stage=stage, random=seed, **options)
+    return control.Environment(
+        physics, task, time_limit=time_limit, control_timestep=CONTROL_TIMESTEP
+    )
+
+
+class Physics(dm_mujoco.Physics):
+    """Physics with robot accessors and a step that computes sensors once per call."""
+
+    def _reload_from_data(self, data):
+        super()._reload_from_data(data)
+        # Cache raw views and indices once: the per-step code then does no name lookups.
+        m, d = self.model.ptr, self.data.ptr
+        self._m, self._d = m, d
+        self._qpos = d.qpos
+        self._qvel = d.qvel
+        self._ctrl = d.ctrl
+        self._sensordata = d.sensordata
+        root = m.joint("root")
+        self._root_qpos = int(root.qposadr[0])
+        self._root_dof = int(root.dofadr[0])
+        self._wheel_qpos = np.array(
+            [m.jnt_qposadr[m.joint(n).id] for n in ("wheel_left", "wheel_right")]
+        )
+        self._wheel_left_qpos, self._wheel_right_qpos = (int(i) for i in self._wheel_qpos)
+        self._goal_mocap = int(m.body("goal").mocapid[0])
+        self._lidar_site = m.site("lidar").id
+        hazard = np.zeros(m.ngeom, dtype=bool)
+        for i in range(m.ngeom):
+            name = m.geom(i).name
+            hazard[i] = name.startswith("wall") or name.startswith("obstacle")
+        self._hazard_geom = hazard
+        self._obstacle_joint = None
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "obstacles") >= 0:
+            j = m.joint("obstacles")
+            self._obstacle_joint = (int(j.qposadr[0]), int(j.dofadr[0]))
+        assert m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
+
+    def step(self, nstep=1):
+        """Advances `nstep` substeps; sensors (the 24 rays) are computed only at the end.
+
+        Same contract as dm_control's legacy step (mj_step2, mj_step, then mj_step1 so that
+        positions, contacts and sensors match the final qpos), but the rangefinders are
+        disabled during the substeps, whose sensor values nobody reads.
+        """
+        m, d = self._m, self._d
+        with self.check_invalid_state():
+            m.opt.disableflags |= _SENSOR_BIT
+            try:
+                mujoco.mj_step2(m, d)
+                if nstep > 1:
+                    mujoco.mj_step(m, d, nstep - 1)
+            finally:
+                m.opt.disableflags &= ~_SENSOR_BIT
+            mujoco.mj_step1(m, d)
+
+    # Robot state (true, from the simulator).
+    def robot_position(self):
+        """True (x, y) of the wheel-axle midpoint (ROS base_footprint)."""
+        return self._qpos[self._root_qpos : self._root_qpos + 2].copy()
+
+    def robot_yaw(self):
+        """True yaw (rad) of the chassis."""
+        i = self._root_qpos + 3
+        w, x, y, z = self._qpos[i : i + 4]
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+    def wheel_angles(self):
+        """(left, right) wheel joint angles, rad (the encoders)."""
+        return self._qpos[self._wheel_qpos].copy()
+
+    def lidar_position(self):
+        """World (x, y) of the LiDAR origin."""
+        return self._d.site_xpos[self._lidar_site, :2].copy()
+
+    def lidar_raw(self, out=None):
+        """Noise-free ranges, no return mapped to the maximum range, not clipped below."""
+        out = np.empty(NUM_BEAMS) if out is None else out
+        np.copyto(out, self._sensordata[:NUM_BEAMS])
+        # A rangefinder reads -1 when nothing is hit within its cutoff.
+        out[out < 0.0] = LIDAR_MAX_RANGE
+        return out
+
+    def lidar(self):
+        """Noise-free 24 ranges (m), beam k at k*15 deg CCW from the heading, in [0.12, 3.5]."""
+        return np.clip(self.lidar_raw(), LIDAR_MIN_RANGE, LIDAR_MAX_RANGE)
+
+    def hazard_contact(self):
+        """True if any robot geom touches a wall or an obstacle."""
+        ncon = self._d.ncon
+        if ncon == 0:
+            return False
+        return bool(self._hazard_geom[self._d.contact.geom].any())
+
+    # Commands and placement.
+    def set_wheel_speeds(self, left, right):
+        self._ctrl[0] = left
+        self._ctrl[1] = right
+
+    def set_robot_pose(self, x, y, yaw):
+        i = self._root_qpos
+        self._qpos[i : i + 3] = (x, y, WHEEL_RADIUS)
+        self._qpos[i + 3 : i + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self._qvel[self._root_dof : self._root_dof + 6] = 0.0
+
+    def set_goal_marker(self, x, y):
+        self._d.mocap_pos[self._goal_mocap] = (x, y, 0.0)
+
+    def start_obstacles(self):
+        """Stage 3: sets the obstacle ring spinning (no-op in other stages)."""
+        if self._obstacle_joint is not None:
+            qpos_adr, dof_adr = self._obstacle_joint
+            self._qpos[qpos_adr] = 0.0
+            self._qvel[dof_adr] = OBSTACLE_ANGULAR_VELOCITY
+
+
+def sample_goal(random_state, previous_goal, stage=1):
+    """Draws a goal with the ROBOTIS stage 1-3 respawn rule (a pure function of the state).
+
+    Candidates lie on a 0.1 m grid in [-1.2, 1.2]^2. A candidate is rejected if it lies
+    within 0.4 m on both axes of an obstacle site (+-0.6, +-0.6) or of the origin, or closer
+    than 1 m on both axes to `previous_goal` (the goal being replaced); `previous_goal` may
+    be None. The same rule is used in every stage.
+    """
+    _check_stage(stage)
+    if previous_goal is None:
+        px = py = math.inf
+    else:
+        px, py = float(previous_goal[0]), float(previous_goal[1])
+    while True:
+        # Integer grid units keep the "<= 0.4 m" tests free of rounding error.
+        ix = int(random_state.randint(-12, 13))
+        iy = int(random_state.randint(-12, 13))
+        if abs(ix) <= 4 and abs(iy) <= 4:
+            continue
+        if abs(abs(ix) - 6) <= 4 and abs(abs(iy) - 6) <= 4:
+            continue
+        gx, gy = ix / 10.0, iy / 10.0
+        if round(abs(gx - px), 9) < 1.0 and round(abs(gy - py), 9) < 1.0:
+            continue
+        return gx, gy
+
+
+def _check_action(action):
+    """Returns the action as a python int in 0..4 or raises ValueError."""
+    if type(action) is int:  # the common case, fast
+        a = action
+    elif isinstance(action, np.integer):
+        a = int(action)
+    elif (
+        isinstance(action, np.ndarray) and action.ndim == 0 and action.dtype.kind in "iu"
+    ):
+        a = int(action)
+    else:
+        raise ValueError(
+            f"Action must be an integer in 0..{NUM_ACTIONS - 1} (python int, numpy integer "
+            f"or 0-d integer array), got {action!r} of type {type(action).__name__}."
+        )
+    if not 0 <= a < NUM_ACTIONS:
+        raise ValueError(f"Action must be an integer in 0..{NUM_ACTIONS - 1}, got {a}.")
+    return a
+
+
+class Navigation(base.Task):
+    """Goal-reaching with the ROBOTIS shaping reward; goals respawn, episodes go on.
+
+    Observation (from the wheel-odometry pose, like the original): `lidar` (24,) ranges,
+    `heading` (1,) = angle to goal minus yaw in [-pi, pi], `distance` (1,) to the goal.
+    After a goal is reached the observation already refers to the new goal.
+
+    Reward: collision_penalty on collision (episode ends, discount 0); goal_reward on
+    reaching the goal (new goal, episode goes on); otherwise
+    ``round(5 * tr_a, 2) * 2 ** (D_c / D_g)`` with ``tr_a = 1 - 2 |wrap(phi + (a-2) pi/8)| / pi``.
+    """
+
+    def __init__(
+        self,
+        stage,
+        lidar_noise,
+        collision_penalty,
+        goal_reward,
+        goal_radius,
+        collision_range,
+        random=None,
+    ):
+        super().__init__(random=random)
+        self.stage = stage
+        self.lidar_noise = lidar_noise
+        self.collision_penalty = collision_penalty
+        self.goal_reward = goal_reward
+        self.goal_radius = goal_radius
+        self.collision_range = collision_range
+        self._raw = np.empty(NUM_BEAMS)
+        self._scan = np.empty(NUM_BEAMS)
+        self._pending_start = None
+        self._pending_goal = None
+        self.restart()
+
+    # Cross-episode memory.
+    def restart(self):
+        """Forgets the goal history: the next episode starts with the first goal (0.6, 0)."""
+        self.goal = np.array(FIRST_GOAL, dtype=float)
+        self.previous_goal = np.array(FIRST_GOAL, dtype=float)
+        self.goal_distance = 1.0
+        self.odometry = np.array(START_POSE, dtype=float)
+        self._wheels = np.zeros(2)
+        self.goals_reached = 0
+        self.collided = False
+        self._action = 2
+        self._reward = 0.0
+        self._discount = None
+        self._heading = 0.0
+        self._distance = 0.0
+        self._observation_stale = True
+
+    def set_next_episode(self, start=None, goal=None):
+        """Makes the next reset use this start pose (x, y, yaw) and/or goal (x, y)."""
+        self._pending_start = None if start is None else tuple(float(v) for v in start)
+        self._pending_goal = None if goal is None else np.array(goal, dtype=float)
+        if self._pending_start is not None and len(self._pending_start) != 3:
+            raise ValueError(f"start must be (x, y, yaw), got {start!r}.")
+        if self._pending_goal is not None and self._pending_goal.shape != (2,):
+            raise ValueError(f"goal must be (x, y), got {goal!r}.")
+
+    # dm_control hooks.
+    def action_spec(self, physics):
+        return specs.DiscreteArray(NUM_ACTIONS, dtype=np.int64, name="action")
+
+    def observation_spec(self, physics):
+        return collections.OrderedDict(
+            lidar=specs.BoundedArray(
+                (NUM_BEAMS,), np.float64, LIDAR_MIN_RANGE, LIDAR_MAX_RANGE, name="lidar"
+            ),
+            heading=specs.BoundedArray((1,), np.float64, -math.pi, math.pi, name="heading"),
+            distance=specs.BoundedArray((1,), np.float64, 0.0, np.inf, name="distance"),
+        )
+
+    def initialize_episode(self, physics):
+        # After a collision or timeout the original keeps the goal; only reset_to changes it.
+        start = START_POSE if self._pending_start is None else self._pending_start
+        if self._pending_goal is not None:
+            self.previous_goal = self.goal
+            self.goal = self._pending_goal
+        self._pending_start = self._pending_goal = None
+        physics.set_robot_pose(*start)
+        physics.start_obstacles()
+        physics.set_goal_marker(*self.goal)
+        self.odometry = np.array(start, dtype=float)
+        self._wheels = physics.wheel_angles()
+        self.goals_reached = 0
+        self.collided = False
+        self._discount = None
+        self._reward = 0.0
+        self._set_goal_distance()
+        # Sensors are valid only after reset_context's mj_forward: scan lazily.
+        self._observation_stale = True
+
+    def before_step(self, action, physics):
+        a = _check_action(action)
+        self._action = a
+        left, right = _WHEEL_SPEEDS[a]
+        physics.set_wheel_speeds(left, right)
+
+    def after_step(self, physics):
+        self._update_odometry(physics)
+        raw = physics.lidar_raw(self._raw)
+        collided = float(raw.min()) < self.collision_range or physics.hazard_contact()
+        self._read_scan(physics, raw)
+        if collided:
+            self.collided = True
+            self._reward = self.collision_penalty
+            self._discount = 0.0
+            return
+        position = physics.robot_position()
+        if math.hypot(position[0] - self.goal[0], position[1] - self.goal[1]) < self.goal_radius:
+            self.goals_reached += 1
+            self._reward = self.goal_reward
+            self._respawn_goal(physics)
+            self._update_goal_terms()
+            return
+        self._update_goal_terms()
+        self._reward = shaping_reward(
+            self._heading, self._distance, self._action, self.goal_distance
+        )
+
+    def get_observation(self, physics):
+        if self._observation_stale:
+            self._read_scan(physics)
+            self._update_goal_terms()
+        return collections.OrderedDict(
+            lidar=self._scan.copy(),
+            heading=np.array([self._heading]),
+            distance=np.array([self._distance]),
+        )
+
+    def get_reward(self, physics):
+        return self._reward
+
+    def get_termination(self, physics):
+        return self._discount
+
+    # Internals.
+    def _read_scan(self, physics, raw=None):
+        scan = self._scan
+        if raw is None:
+            physics.lidar_raw(scan)
+        else:
+            np.copyto(scan, raw)
+        if self.lidar_noise > 0.0:
+            scan += self.lidar_noise * self.random.standard_normal(NUM_BEAMS)
+        np.clip(scan, LIDAR_MIN_RANGE, LIDAR_MAX_RANGE, out=scan)
+        self._observation_stale = False
+
+    def _update_odometry(self, physics):
+        # ROS diff_drive_controller odometry: wheel angle increments, exact arc integration.
+        qpos = physics._qpos
+        left = qpos[physics._wheel_left_qpos]
+        right = qpos[physics._wheel_right_qpos]
+        wheels = self._wheels
+        d_left = (left - wheels[0]) * WHEEL_RADIUS
+        d_right = (right - wheels[1]) * WHEEL_RADIUS
+        wheels[0] = left
+        wheels[1] = right
+        linear = 0.5 * (d_left + d_right)
+        angular = (d_right - d_left) / WHEEL_SEPARATION
+        odom = self.odometry
+        x, y, yaw = float(odom[0]), float(odom[1]), float(odom[2])
+        if abs(angular) < 1e-6:
+            direction = yaw + 0.5 * angular
+            x += linear * math.cos(direction)
+            y += linear * math.sin(direction)
+        else:
+            radius = linear / angular
+            new_yaw = yaw + angular
+            x += radius * (math.sin(new_yaw) - math.sin(yaw))
+            y -= radius * (math.cos(new_yaw) - math.cos(yaw))
+            yaw = new_yaw
+        odom[0] = x
+        odom[1] = y
+        odom[2] = _wrap(yaw)
+
+    def _update_goal_terms(self):
+        x, y, yaw = float(self.odometry[0]), float(self.odometry[1]), float(self.odometry[2])
+        dx = float(self.goal[0]) - x
+        dy = float(self.goal[1]) - y
+        self._heading = _wrap(math.atan2(dy, dx) - yaw)
+        self._distance = math.hypot(dx, dy)
+
+    def _set_goal_distance(self):
+        # D_g from the odometry pose, as the original; floored so 2**(D_c/D_g) stays finite.
+        dx = float(self.goal[0]) - float(self.odometry[0])
+        dy = float(self.goal[1]) - float(self.odometry[1])
+        self.goal_distance = max(math.hypot(dx, dy), self.goal_radius, 1e-3)
+
+    def _respawn_goal(self, physics):
+        new_goal = sample_goal(self.random, self.goal, self.stage)
+        self.previous_goal = self.goal
+        self.goal = np.array(new_goal, dtype=float)
+        physics.set_goal_marker(*new_goal)
+        # Refresh body poses so a render right now shows the marker at the new goal.
+        mujoco.mj_kinematics(physics._m, physics._d)
+        self._set_goal_distance()
+
+    # Episode state, for get_state / set_state.
+    def get_state(self):
+        """Task part of the episode state, as plain python / numpy values."""
+        name, keys, pos, has_gauss, cached = self.random.get_state()
+        return {
+            "stage": int(self.stage),
+            "goal": self.goal.copy(),
+            "previous_goal": self.previous_goal.copy(),
+            "goal_distance": float(self.goal_distance),
+            "odometry": self.odometry.copy(),
+            "wheels": self._wheels.copy(),
+            "goals_reached": int(self.goals_reached),
+            "collided": bool(self.collided),
+            "action": int(self._action),
+            "random": {
+                "bit_generator": str(name),
+                "keys": np.array(keys, dtype=np.uint32),
+                "pos": int(pos),
+                "has_gauss": int(has_gauss),
+                "cached_gaussian": float(cached),
+            },
+        }
+
+    def set_state(self, state):
+        """Restores `get_state()` output (the task part only; see module `set_state`)."""
+        if int(state["stage"]) != self.stage:
+            raise ValueError(f"State is of stage {state['stage']}, this task is stage {self.stage}.")
+        self.goal = np.array(state["goal"], dtype=float)
+        self.previous_goal = np.array(state["previous_goal"], dtype=float)
+        self.goal_distance = float(state["goal_distance"])
+        self.odometry = np.array(state["odometry"], dtype=float)
+        self._wheels = np.array(state["wheels"], dtype=float)
+        self.goals_reached = int(state["goals_reached"])
+        self.collided = bool(state["collided"])
+        self._action = int(state["action"])
+        r = state["random"]
+        self.random.set_state(
+            (
+                r["bit_generator"],
+                np.asarray(r["keys"], dtype=np.uint32),
+                int(r["pos"]),
+                int(r["has_gauss"]),
+                float(r["cached_gaussian"]),
+            )
+        )
+        self._pending_start = self._pending_goal = None
+        self._observation_stale = True
+
+
+def shaping_reward(heading, distance, action, goal_distance):
+    """ROBOTIS shaping reward in closed form (reference facts, section 1)."""
+    tr = 1.0 - 2.0 * abs(_wrap(heading + (action - 2) * math.pi / 8)) / math.pi
+    return round(5.0 * tr, 2) * 2.0 ** (distance / goal_distance)
+
+
+def reset_to(env, start=START_POSE, goal=FIRST_GOAL):
+    """Starts a new episode of `env` at `start` = (x, y, yaw) with goal (x, y).
+
+    The task's random state is not used to choose the goal (it is still used for LiDAR
+    noise). Later plain resets keep this goal until one is reached, like any goal.
+    """
+    env.task.set_next_episode(start=start, goal=goal)
+    return env.reset()
+
+
+def get_state(env):
+    """Everything needed to continue `env`'s episode bit-for-bit, as a plain dict.
+
+    Holds MuJoCo's full integration state (incl. warm start, mocap goal marker and time),
+    the task state (goal, previous goal, D_g, odometry, counters, the RandomState state)
+    and the `control.Environment` step counter and reset flag. Values are numpy arrays,
+    python scalars/strings or nested dicts: storable without pickle (e.g. np.savez of a
+    flattened dict, or JSON with arrays as lists).
+    """
+    physics = env.physics
+    m, d = physics.model.ptr, physics.data.ptr
+    buf = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
+    mujoco.mj_getState(m, d, buf, _STATE_SPEC)
+    return {
+        "version": 1,
+        "physics": buf,
+        "task": env.task.get_state(),
+        "environment": {
+            "step_count": int(env._step_count),
+            "reset_next_step": bool(env._reset_next_step),
+        },
+    }
+
+
+def set_state(env, state):
+    """Restores `get_state` output into `env` (e.g. a fresh one from `load` of that stage)."""
+    physics = env.physics
+    m, d = physics.model.ptr, physics.data.ptr
+    buf = np.asarray(state["physics"], dtype=np.float64)
+    if buf.shape != (mujoco.mj_stateSize(m, _STATE_SPEC),):
+        raise ValueError("Physics state size does not match this model (another stage?).")
+    env.task.set_state(state["task"])
+    mujoco.mj_setState(m, d, buf, _STATE_SPEC)
+    # Recompute positions, contacts and sensors, as the last step's mj_step1 had done.
+    physics.forward()
+    env._step_count = int(state["environment"]["step_count"])
+    env._reset_next_step = bool(state["environment"]["reset_next_step"])

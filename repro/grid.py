@@ -1,0 +1,197 @@
+"""The (method, seed) grid: which runs, grouped how, executed where.
+
+Seeds of one method train in lockstep groups (one process each, torch with 1 thread). The
+group size trades batching gains against load balance: ``plan`` picks it with a small cost
+model (milliseconds per env step, measured by ``make bench`` on the 2-core reference
+machine) and assigns groups to workers longest-first. Executors: ``local`` (a process
+pool), ``slurm`` (one job per group through submitit) and ``submitit-local`` (submitit's
+local executor, used by the tests to exercise the SLURM code path without a cluster).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import queue
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from repro.config import RunConfig
+from repro.train import is_finished, run_dir, train
+
+# Per env step of a lockstep group of S seeds: FIXED[network] + PER_SEED[network] * S (ms).
+FIXED_MS = {"mlp": 0.65, "gru": 2.1}
+PER_SEED_MS = {"mlp": 0.5, "gru": 1.1}
+
+
+@dataclass(frozen=True)
+class Job:
+    config: RunConfig
+    seeds: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        return f"{self.config.method}[{','.join(map(str, self.seeds))}]"
+
+    def cost(self) -> float:
+        net = self.config.agent.network
+        return FIXED_MS[net] + PER_SEED_MS[net] * len(self.seeds)
+
+
+def _chunks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
+    n = math.ceil(len(seeds) / size)
+    return [tuple(seeds[i::n]) for i in range(n)]
+
+
+def _schedule(jobs: list[Job], workers: int) -> float:
+    loads = [0.0] * workers
+    for job in sorted(jobs, key=Job.cost, reverse=True):
+        loads[loads.index(min(loads))] += job.cost()
+    return max(loads)
+
+
+def plan(
+    configs: list[RunConfig],
+    seeds: list[int],
+    workers: int,
+    out: Path,
+    group_size: int | None = None,
+) -> list[Job]:
+    """Lockstep groups of the unfinished runs, largest first (the order to submit)."""
+    pending = {
+        c.method: [s for s in seeds if not is_finished(run_dir(out, c.method, s))] for c in configs
+    }
+    sizes = [group_size] if group_size else range(1, max(1, len(seeds)) + 1)
+    best = None
+    for size in sizes:
+        jobs = [
+            Job(c, chunk)
+            for c in configs
+            if pending[c.method]
+            for chunk in _chunks(pending[c.method], size)
+        ]
+        makespan = _schedule(jobs, workers) if jobs else 0.0
+        if best is None or makespan < best[0] - 1e-9:
+            best = (makespan, jobs)
+    return sorted(best[1], key=Job.cost, reverse=True)
+
+
+def _worker(job: Job, out: str, device: str, messages) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+    def report(method, seed, episode):
+        messages.put(("episode", method, seed, episode))
+
+    train(job.config, list(job.seeds), out, device=device, progress=False, on_episode=report)
+
+
+def _run_job(job: Job, out: str, device: str, messages) -> tuple[str, str | None]:
+    try:
+        _worker(job, out, device, messages)
+        return job.name, None
+    except Exception as e:  # one failed group must not stop the grid
+        return job.name, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"
+
+
+def run_grid(
+    configs: list[RunConfig],
+    seeds: list[int],
+    out: str | Path,
+    jobs: int = 2,
+    executor: str = "local",
+    device: str = "cpu",
+    group_size: int | None = None,
+    slurm: dict | None = None,
+    progress: bool = True,
+) -> list[str]:
+    """Train every (method, seed); return the failures (empty when all finished)."""
+    out = Path(out)
+    work = plan(configs, seeds, jobs, out, group_size)
+    total_eps = sum(j.config.episodes * len(j.seeds) for j in work)
+    if not work:
+        return []
+    if executor == "local":
+        return _run_local(work, out, jobs, device, total_eps, progress)
+    if executor in ("slurm", "submitit-local"):
+        return _run_submitit(work, out, device, executor, slurm or {})
+    raise ValueError(f"unknown executor {executor!r}; choose local, slurm or submitit-local")
+
+
+def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    ctx = mp.get_context("spawn")  # no forked torch/MuJoCo state in the workers
+    manager = ctx.Manager()
+    messages = manager.Queue()
+    failures = []
+    bar = tqdm(
+        total=total_eps,
+        unit="ep",
+        desc="grid",
+        dynamic_ncols=True,
+        file=sys.stderr,
+        disable=not progress,
+    )
+    runs_total = sum(len(j.seeds) for j in work)
+    runs_done = 0
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = [pool.submit(_run_job, j, str(out), device, messages) for j in work]
+        pending = set(futures)
+        while pending:
+            try:
+                while True:
+                    kind, method, seed, episode = messages.get(timeout=0.5)
+                    bar.update(1)
+                    if episode == work[0].config.episodes:
+                        runs_done += 1
+                    bar.set_postfix_str(f"runs done {runs_done}/{runs_total}", refresh=False)
+            except queue.Empty:
+                pass
+            for f in [f for f in pending if f.done()]:
+                pending.discard(f)
+                name, error = f.result()
+                if error:
+                    failures.append(f"{name}: {error}")
+                    print(f"run group {name} failed: {error.splitlines()[0]}", file=sys.stderr)
+    bar.close()
+    manager.shutdown()
+    return failures
+
+
+def _run_submitit(work, out, device, executor, slurm) -> list[str]:
+    import submitit
+
+    folder = Path(out) / "submitit" / "%j"
+    if executor == "slurm":
+        ex = submitit.AutoExecutor(folder=folder, cluster="slurm")
+        params = {"timeout_min": slurm.get("time", 240), "cpus_per_task": slurm.get("cpus", 1)}
+        if slurm.get("partition"):
+            params["slurm_partition"] = slurm["partition"]
+        ex.update_parameters(**params)
+    else:
+        ex = submitit.LocalExecutor(folder=folder)
+        ex.update_parameters(timeout_min=slurm.get("time", 240))
+    handles = [(j, ex.submit(_submitit_entry, j, str(out), device)) for j in work]
+    failures = []
+    for job, handle in handles:
+        try:
+            handle.result()
+        except Exception as e:
+            failures.append(f"{job.name}: {type(e).__name__}: {str(e).splitlines()[-1:]}")
+    return failures
+
+
+def _submitit_entry(job: Job, out: str, device: str) -> str:
+    import torch
+
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    train(job.config, list(job.seeds), out, device=device, progress=False)
+    return f"{job.name} finished in {time.perf_counter() - start:.0f} s"

@@ -1,0 +1,304 @@
+"""Report module: Table IV numbers, CIs, statistics, warnings, refusal of corrupt data, figures."""
+
+from __future__ import annotations
+
+import json
+import math
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats as sps
+
+from repro.artifacts import CorruptFileError, write_manifest
+from repro.report import load, make_all, stats
+from repro.report.figures import mean_band, smooth, smoothing_window
+from repro.report.tables import TABLE_IV_COLUMNS
+
+METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
+CHECKPOINTS = (500, 1000, 3000)
+# Known success probabilities per method and checkpoint (each seed gets its own count).
+BASE = {"dqn": 0.3, "dqn_gru": 0.45, "dqn_gru_skip": 0.7}
+
+
+def write_run(
+    run_dir: Path,
+    method: str,
+    seed: int,
+    episodes: int,
+    checkpoints=CHECKPOINTS,
+    cases: int = 20,
+    manifest: bool = True,
+    path_steps: int = 30,
+) -> None:
+    """A synthetic run: success count of seed k at checkpoint c is deterministic, known."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([zlib.crc32(method.encode()), seed])  # stable across runs
+    ep = np.arange(1, episodes + 1)
+    pd.DataFrame(
+        {
+            "episode": ep,
+            "env_steps": np.cumsum(rng.integers(20, 200, episodes)),
+            "sim_time_s": rng.uniform(2, 20, episodes),
+            "total_reward": np.log1p(ep) * 10 * BASE[method] + rng.normal(0, 5, episodes),
+            "mean_max_q": np.sqrt(ep) * BASE[method] + rng.normal(0, 0.5, episodes),
+            "goals_reached": rng.integers(0, 3, episodes),
+            "collided": rng.integers(0, 2, episodes),
+            "epsilon": np.linspace(1, 0.05, episodes),
+            "mean_loss": np.where(ep < 5, np.nan, rng.uniform(0, 1, episodes)),
+        }
+    ).to_csv(run_dir / "episodes.csv", index=False)
+    files = ["episodes.csv"]
+    for i, c in enumerate(checkpoints):
+        n_ok = int(round(cases * (BASE[method] + 0.05 * i))) - seed % 3
+        success = (np.arange(cases) < n_ok).astype(int)
+        collided = ((success == 0) & (np.arange(cases) % 2 == 0)).astype(int)
+        ang = np.linspace(0, 2 * np.pi, cases, endpoint=False)
+        gx, gy = 1.5 * np.cos(ang), 1.5 * np.sin(ang)
+        time = np.where(success == 1, 5.0 + seed + np.arange(cases) * 0.1, np.nan)
+        pd.DataFrame(
+            {
+                "case": np.arange(cases),
+                "goal_x": gx,
+                "goal_y": gy,
+                "goal_distance_m": np.hypot(gx, gy),
+                "success": success,
+                "collided": collided,
+                "time_to_goal_s": time,
+                "steps": rng.integers(10, 100, cases),
+            }
+        ).to_csv(run_dir / f"eval_{c}.csv", index=False)
+        frac = np.linspace(0, 1, path_steps)
+        pd.DataFrame(
+            {
+                "case": np.repeat(np.arange(cases), path_steps),
+                "step": np.tile(np.arange(path_steps), cases),
+                "x": np.outer(gx, frac).ravel(),
+                "y": np.outer(gy, frac).ravel(),
+            }
+        ).to_csv(run_dir / f"paths_{c}.csv", index=False)
+        files += [f"eval_{c}.csv", f"paths_{c}.csv"]
+    if manifest:
+        write_manifest(run_dir, files, method=method, seed=seed)
+
+
+def make_data(root: Path, seeds=(0, 1, 2), episodes: int = 120, skip=(), unfinished=()) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "grid.json").write_text(
+        json.dumps(
+            {
+                "methods": list(METHODS),
+                "seeds": list(seeds),
+                "episodes": episodes,
+                "checkpoints": list(CHECKPOINTS),
+                "eval_episodes": 20,
+            }
+        )
+    )
+    for m in METHODS:
+        for s in seeds:
+            if (m, s) in skip:
+                continue
+            write_run(
+                root / "runs" / m / f"seed{s}", m, s, episodes, manifest=(m, s) not in unfinished
+            )
+    return root
+
+
+def run_all(data: Path, out: Path):
+    warnings = make_all(data, out / "figures", out / "paper_tables")
+    table = pd.read_csv(out / "paper_tables" / "table_iv.csv")
+    return warnings, table
+
+
+def expected_success(method: str, i: int, seeds, cases: int = 20) -> list[float]:
+    return [(int(round(cases * (BASE[method] + 0.05 * i))) - s % 3) / cases for s in seeds]
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    root = tmp_path_factory.mktemp("full")
+    data = make_data(root / "data")
+    warnings, table = run_all(data, root / "out")
+    return root, data, warnings, table
+
+
+def test_table_columns_and_values(full):
+    root, _, warnings, table = full
+    assert warnings == []
+    assert list(table.columns) == TABLE_IV_COLUMNS
+    assert list(table["method"]) == [m for m in METHODS for _ in CHECKPOINTS]
+    assert list(table["episodes"]) == list(CHECKPOINTS) * 3
+    assert (table["seeds"] == 3).all()
+    for m in METHODS:
+        for i, c in enumerate(CHECKPOINTS):
+            row = table[(table.method == m) & (table.episodes == c)].iloc[0]
+            vals = expected_success(m, i, (0, 1, 2))
+            assert row.success_rate == pytest.approx(np.mean(vals), abs=1e-6)
+            # Time per seed: mean over its successful cases (5 + seed + 0.1 * case).
+            times = [
+                np.mean(5.0 + s + 0.1 * np.arange(int(round(v * 20))))
+                for s, v in zip((0, 1, 2), vals, strict=True)
+            ]
+            assert row.time_to_goal_s == pytest.approx(np.mean(times), abs=1e-6)
+            assert row.success_rate_ci_low <= row.success_rate <= row.success_rate_ci_high
+            assert row.time_to_goal_ci_low <= row.time_to_goal_s <= row.time_to_goal_ci_high
+            # The CI is scipy's bootstrap with the fixed seed, not a hand-made one.
+            ref = sps.bootstrap(
+                (np.array(vals),),
+                np.mean,
+                n_resamples=9999,
+                method="percentile",
+                rng=np.random.default_rng(0),
+            ).confidence_interval
+            assert row.success_rate_ci_low == pytest.approx(ref.low, abs=1e-6)
+            assert row.success_rate_ci_high == pytest.approx(ref.high, abs=1e-6)
+    r = table[(table.method == "dqn_gru_skip") & (table.episodes == 3000)].iloc[0]
+    assert r.paper_success_rate == pytest.approx(0.87)
+    assert r.paper_time_to_goal_s == pytest.approx(7.3)
+
+
+def test_regeneration_is_byte_identical(full, tmp_path):
+    root, data, _, _ = full
+    first = (root / "out" / "paper_tables" / "table_iv.csv").read_bytes()
+    make_all(data, tmp_path / "f", tmp_path / "t")
+    assert (tmp_path / "t" / "table_iv.csv").read_bytes() == first
+    assert (tmp_path / "t" / "table_iv.md").read_bytes() == (
+        root / "out" / "paper_tables" / "table_iv.md"
+    ).read_bytes()
+    # PNGs too: metadata carries no version or time, Agg is deterministic.
+    assert (tmp_path / "f" / "fig6_total_reward.png").read_bytes() == (
+        root / "out" / "figures" / "fig6_total_reward.png"
+    ).read_bytes()
+
+
+def test_figures_exist_and_are_valid(full):
+    root = full[0]
+    figs = root / "out" / "figures"
+    for name in ("fig6_total_reward", "fig7_max_q", "success_rate", "trajectories"):
+        data = (figs / f"{name}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        assert len(data) > 20_000
+    for name in ("fig6_total_reward", "fig7_max_q"):
+        data = (figs / f"{name}.pdf").read_bytes()
+        assert data[:5] == b"%PDF-"
+        assert len(data) > 5_000
+
+
+def test_markdown_contents(full):
+    md = (full[0] / "out" / "paper_tables" / "table_iv.md").read_text()
+    assert "| DQN alone | 3000 | 3 |" in md
+    assert "87%" in md  # the paper's number sits next to ours
+    assert "Holm p" in md and "Cohen's d" in md and "detectable d" in md
+    assert "incomplete" not in md
+    for a, b in (("dqn", "dqn_gru"), ("dqn", "dqn_gru_skip"), ("dqn_gru", "dqn_gru_skip")):
+        assert f"| {a} | {b} | 3/3 |" in md
+
+
+def test_missing_and_unfinished_runs(tmp_path):
+    data = make_data(tmp_path / "data", skip={("dqn_gru", 2)}, unfinished={("dqn", 1)})
+    warnings, table = run_all(data, tmp_path / "out")
+    assert any("runs/dqn_gru/seed2" in w and "missing" in w for w in warnings)
+    assert any("runs/dqn/seed1" in w and "unfinished" in w for w in warnings)
+    seeds = table.set_index(["method", "episodes"])["seeds"]
+    assert (seeds.loc["dqn_gru"] == 2).all()
+    assert (seeds.loc["dqn"] == 3).all()  # the unfinished run's files are used
+    row = table[(table.method == "dqn_gru") & (table.episodes == 500)].iloc[0]
+    assert row.success_rate == pytest.approx(np.mean(expected_success("dqn_gru", 0, (0, 1))))
+    md = (tmp_path / "out" / "paper_tables" / "table_iv.md").read_text()
+    assert "incomplete (2/3 seeds)" in md
+    assert "runs/dqn_gru/seed2" in md
+    for name in ("fig6_total_reward.png", "fig7_max_q.pdf", "trajectories.png"):
+        assert (tmp_path / "out" / "figures" / name).stat().st_size > 5_000
+
+
+def test_missing_checkpoint_and_no_grid(tmp_path):
+    # No grid.json: expected = union of what is found; one run lacks its last evaluation.
+    data = tmp_path / "data"
+    for m in METHODS:
+        for s in (0, 1):
+            ck = (500, 1000) if (m, s) == ("dqn", 1) else CHECKPOINTS
+            write_run(data / "runs" / m / f"seed{s}", m, s, 60, checkpoints=ck, manifest=False)
+    warnings, table = run_all(data, tmp_path / "out")
+    assert any("runs/dqn/seed1" in w for w in warnings)
+    row = table[(table.method == "dqn") & (table.episodes == 3000)].iloc[0]
+    assert row.seeds == 1 and math.isnan(row.success_rate_ci_low)  # one seed: no CI
+
+
+def test_tampered_file_is_refused(tmp_path):
+    data = make_data(tmp_path / "data", seeds=(0, 1))
+    path = data / "runs" / "dqn_gru" / "seed1" / "eval_1000.csv"
+    raw = bytearray(path.read_bytes())
+    raw[-3] = ord("7") if raw[-3] != ord("7") else ord("8")
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match="eval_1000.csv"):
+        make_all(data, tmp_path / "f", tmp_path / "t")
+    assert not (tmp_path / "t" / "table_iv.csv").exists()
+
+
+def test_truncated_unfinished_csv_is_refused(tmp_path):
+    data = make_data(tmp_path / "data", seeds=(0,), unfinished={("dqn", 0)})
+    path = data / "runs" / "dqn" / "seed0" / "episodes.csv"
+    path.write_bytes(path.read_bytes()[:-1])  # no final newline
+    with pytest.raises(CorruptFileError, match="episodes.csv"):
+        load(data)
+
+
+def test_bootstrap_ci():
+    vals = [0.2, 0.35, 0.3, 0.5, 0.4]
+    ref = sps.bootstrap(
+        (np.array(vals),), np.mean, method="percentile", rng=np.random.default_rng(3)
+    ).confidence_interval
+    assert stats.bootstrap_ci(vals, seed=3) == pytest.approx((ref.low, ref.high))
+    assert stats.bootstrap_ci(vals, seed=3) == stats.bootstrap_ci(vals, seed=3)
+    assert all(math.isnan(x) for x in stats.bootstrap_ci([0.4]))
+    assert stats.bootstrap_ci([0.5, 0.5, 0.5]) == (0.5, 0.5)
+
+
+def test_holm_hand_example():
+    # Sorted 0.01, 0.02, 0.04, 0.30 -> x4, x3, x2, x1 = 0.04, 0.06, 0.08, 0.30 (monotone).
+    adj = stats.holm([0.04, 0.01, 0.30, 0.02])
+    np.testing.assert_allclose(adj, [0.08, 0.04, 0.30, 0.06])
+    # Running maximum and the cap at 1: 0.03*3=0.09, 0.031*2=0.062 -> 0.09, 0.9*1 -> 0.9.
+    np.testing.assert_allclose(stats.holm([0.031, 0.03, 0.9]), [0.09, 0.09, 0.9])
+    np.testing.assert_allclose(stats.holm([0.6, 0.7]), [1.0, 1.0])
+    out = stats.holm([0.01, math.nan, 0.04])
+    assert out[0] == pytest.approx(0.02) and math.isnan(out[1]) and out[2] == pytest.approx(0.04)
+
+
+def test_welch_and_cohens_d():
+    a, b = [0.3, 0.35, 0.4, 0.28, 0.33], [0.5, 0.62, 0.55, 0.7, 0.58]
+    ref = sps.ttest_ind(a, b, equal_var=False)
+    assert stats.welch(a, b) == pytest.approx((ref.statistic, ref.pvalue))
+    sp = math.sqrt((np.var(a, ddof=1) + np.var(b, ddof=1)) / 2)  # equal n pooled SD
+    assert stats.cohens_d(a, b) == pytest.approx((np.mean(a) - np.mean(b)) / sp)
+    assert math.isnan(stats.welch([0.3], b)[1])
+    assert stats.probability_of_improvement(a, b) == 1.0
+
+
+def test_detectable_effect_size():
+    # Facts: d=2 needs 6 seeds per group, 1.5 needs 9, 1 needs 17 (80% power, alpha 0.05).
+    assert stats.required_seeds(2.0) == 6
+    assert stats.required_seeds(1.5) == 9
+    assert stats.required_seeds(1.0) == 17
+    assert stats.detectable_effect_size(17) == pytest.approx(1.0, abs=0.1)
+    assert stats.detectable_effect_size(5) == pytest.approx(2.0, abs=0.1)
+    # n=6 is the first n to reach d=2, so its own threshold lies just below 2 (1.80).
+    assert 1.7 < stats.detectable_effect_size(6) < 2.0 < stats.detectable_effect_size(5)
+    assert stats.power_two_sample(stats.detectable_effect_size(9), 9) == pytest.approx(0.8)
+
+
+def test_smoothing_and_band():
+    assert smoothing_window(3000) == 50 and smoothing_window(200) == 10
+    assert smoothing_window(5) == 1
+    m = pd.DataFrame({0: [1.0, 2.0, 3.0, 4.0], 1: [3.0, 4.0, np.nan, np.nan]})
+    sm = smooth(m, 2)
+    np.testing.assert_allclose(sm[0], [1.0, 1.5, 2.5, 3.5])
+    assert sm[1].isna().tolist() == [False, False, True, True]
+    mean, lo, hi, n = mean_band(sm)
+    assert n.tolist() == [2, 2, 1, 1]
+    ref = sps.t.interval(0.95, 1, loc=2.0, scale=sps.sem([1.0, 3.0]))
+    assert (lo[0], hi[0]) == pytest.approx(ref)
+    assert mean[2] == 2.5 and math.isnan(lo[2])
