@@ -231,7 +231,8 @@ def cmd_evaluate(args) -> int:
     artifacts.atomic_write_csv(out, results)
     s = summarize(results)
     print(
-        f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint}: success rate {s['success_rate']:.2f}, "
+        f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint}: "
+        f"success rate {s['success_rate']:.2f}, "
         f"time to goal {s['time_to_goal_s']:.2f} s, collisions {s['collision_rate']:.2f} "
         f"over {args.episodes} cases -> {out}"
     )

@@ -79,14 +79,13 @@ def code_version() -> str:
 
 
 def versions() -> dict:
-    import dm_control
-    import mujoco
+    from importlib.metadata import version
 
     return {
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "mujoco": mujoco.__version__,
-        "dm_control": dm_control.__version__,
+        "mujoco": version("mujoco"),
+        "dm_control": version("dm-control"),
         "numpy": np.__version__,
         "repro_code": code_version(),
     }
@@ -370,7 +369,7 @@ def save_snapshot(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig) -> N
         "seed": run.seed,
         "episode": run.episode,
         "agent": agent.seed_state(k),
-        "task": json.dumps(nav.get_state(run.env)),
+        "task": _encode_arrays(nav.get_state(run.env)),
         "rows": run.rows,
         "timing": run.timing,
         "chunks": chunks,
@@ -379,6 +378,30 @@ def save_snapshot(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig) -> N
     buf = io.BytesIO()
     torch.save(state, buf)
     artifacts.atomic_write_bytes(snap / "state.pt", buf.getvalue())
+
+
+def _encode_arrays(obj):
+    """numpy arrays -> plain (dtype, shape, bytes) records, which weights_only loading allows."""
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": obj.dtype.str, "shape": list(obj.shape), "data": obj.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _encode_arrays(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_encode_arrays(v) for v in obj]
+    return obj
+
+
+def _decode_arrays(obj):
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj:
+            a = np.frombuffer(obj["data"], dtype=np.dtype(obj["__ndarray__"]))
+            return a.reshape(obj["shape"]).copy()
+        return {k: _decode_arrays(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode_arrays(v) for v in obj]
+    return obj
 
 
 def _read_snapshot(snap: Path) -> dict:
@@ -413,7 +436,7 @@ def restore_snapshot(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig) -
     if len(agent.replays[k]) != state["replay_transitions"]:
         raise artifacts.CorruptFileError(f"{snap}: replay does not match the snapshot")
     agent.load_seed_state(k, state["agent"])
-    nav.set_state(run.env, json.loads(state["task"]))
+    nav.set_state(run.env, _decode_arrays(state["task"]))
     run.episode = state["episode"]
     run.rows = [tuple(r) for r in state["rows"]]
     run.timing = [tuple(r) for r in state["timing"]]

@@ -3,10 +3,22 @@
 State save/restore lives in module functions: `get_state(env)` / `set_state(env, state)`.
 """
 
+import ctypes.util
 import os
 
+
+def _default_gl_backend():
+    # dm_control fails at import when MUJOCO_GL names a missing library, so fall back to
+    # OSMesa, then to no renderer (rendering then raises, everything else works).
+    for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(library):
+            return backend
+    return "disable"
+
+
 # Headless rendering: must be chosen before dm_control (and its GL bindings) is imported.
-os.environ.setdefault("MUJOCO_GL", "egl")
+if "MUJOCO_GL" not in os.environ:
+    os.environ["MUJOCO_GL"] = _default_gl_backend()
 
 import gymnasium  # noqa: E402
 import numpy as np  # noqa: E402

@@ -115,7 +115,7 @@ def get_model_xml(stage=1):
 
 
 def _check_stage(stage):
-    if isinstance(stage, bool) or stage not in STAGES:
+    if not isinstance(stage, (int, np.integer)) or isinstance(stage, bool) or stage not in STAGES:
         raise ValueError(f"Unknown stage {stage!r}; allowed stages are {STAGES}.")
 
 
@@ -123,8 +123,7 @@ def _check_task_options(task_options):
     unknown = sorted(set(task_options) - set(DEFAULT_TASK_OPTIONS))
     if unknown:
         raise ValueError(
-            f"Unknown task option(s) {unknown}; allowed options are "
-            f"{sorted(DEFAULT_TASK_OPTIONS)}."
+            f"Unknown task option(s) {unknown}; allowed options are {sorted(DEFAULT_TASK_OPTIONS)}."
         )
     options = dict(DEFAULT_TASK_OPTIONS)
     for key, value in task_options.items():
@@ -305,9 +304,7 @@ def _check_action(action):
         a = action
     elif isinstance(action, np.integer):
         a = int(action)
-    elif (
-        isinstance(action, np.ndarray) and action.ndim == 0 and action.dtype.kind in "iu"
-    ):
+    elif isinstance(action, np.ndarray) and action.ndim == 0 and action.dtype.kind in "iu":
         a = int(action)
     else:
         raise ValueError(
@@ -545,7 +542,9 @@ class Navigation(base.Task):
     def set_state(self, state):
         """Restores `get_state()` output (the task part only; see module `set_state`)."""
         if int(state["stage"]) != self.stage:
-            raise ValueError(f"State is of stage {state['stage']}, this task is stage {self.stage}.")
+            raise ValueError(
+                f"State is of stage {state['stage']}, this task is stage {self.stage}."
+            )
         self.goal = np.array(state["goal"], dtype=float)
         self.previous_goal = np.array(state["previous_goal"], dtype=float)
         self.goal_distance = float(state["goal_distance"])

@@ -107,9 +107,12 @@
   </worldbody>
 
   <actuator>
-    <!-- Wheel velocity servos (rad/s); kv sets a ~10 ms response with the armature above. -->
-    <velocity name="wheel_left" joint="wheel_left" kv="1.0" ctrlrange="-12 12"/>
-    <velocity name="wheel_right" joint="wheel_right" kv="1.0" ctrlrange="-12 12"/>
+    <!-- Wheel velocity servos (rad/s). With the 0.01 armature kv = 0.5 gives a ~20 ms
+         response: fast enough that a new action takes >90% effect in its first 0.2 s,
+         slow enough that the tyres rarely slip (odometry drift ~3 cm per 50 s of random
+         switching; kv = 1 doubled it). -->
+    <velocity name="wheel_left" joint="wheel_left" kv="0.5" ctrlrange="-12 12"/>
+    <velocity name="wheel_right" joint="wheel_right" kv="0.5" ctrlrange="-12 12"/>
   </actuator>
 
   <sensor>

@@ -1,0 +1,99 @@
+"""Speed of the navigation env against the bare MuJoCo floor of the same model.
+
+Run: .venv/bin/python -m pytest benchmarks/bench_env.py --benchmark-enable -s
+
+Every figure is in control steps (0.2 s of simulated time) per second on one core:
+- env.step: the full dm_control step (validation, 20 substeps, 24 rays once, odometry,
+  reward, observation, TimeStep), auto-resetting after collisions and timeouts;
+- stock step: the same env with dm_control's stock Physics.step (sensors every substep);
+- bare mj_step: mujoco.mj_step(model, data, 20) with random wheel commands and the
+  sensors enabled as compiled, i.e. the physics floor for the same simulated time.
+"""
+
+import mujoco
+import numpy as np
+import pytest
+from dm_control import mujoco as dm_mujoco
+
+import repro.env as E
+from repro.env import navigation as nav
+
+BLOCK = 200  # control steps per benchmark call: keeps timer overhead out of the figure
+_RESULTS = {}
+
+
+def _actions(n=BLOCK, seed=0):
+    return [int(a) for a in np.random.RandomState(seed).randint(E.NUM_ACTIONS, size=n)]
+
+
+def _record(benchmark, key):
+    stats = getattr(benchmark, "stats", None)
+    if stats is not None and getattr(stats, "stats", None) is not None:
+        _RESULTS[key] = BLOCK / stats.stats.min
+
+
+def _env_block(env, actions):
+    step = env.step
+    for a in actions:
+        step(a)
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+def test_env_step(benchmark, stage):
+    env = E.load(stage=stage, seed=0)
+    env.reset()
+    actions = _actions()
+    benchmark.pedantic(_env_block, args=(env, actions), rounds=30, warmup_rounds=2)
+    _record(benchmark, f"env.step stage {stage}")
+
+
+class _StockPhysics(nav.Physics):
+    step = dm_mujoco.Physics.step  # sensors at every substep, as dm_control does
+
+
+def test_env_step_stock_physics_step(benchmark):
+    env = E.load(stage=1, seed=0)
+    env._physics = _StockPhysics.from_xml_string(E.get_model_xml(1))
+    env.reset()
+    benchmark.pedantic(_env_block, args=(env, _actions()), rounds=30, warmup_rounds=2)
+    _record(benchmark, "env.step stage 1, stock step")
+
+
+def _bare_block(model, data, qpos0, commands, nsub):
+    for left, right in commands:
+        data.ctrl[0] = left
+        data.ctrl[1] = right
+        mujoco.mj_step(model, data, nsub)
+        # Keep it driving in open space like the env (which resets on collision).
+        if abs(data.qpos[0]) > 1.5 or abs(data.qpos[1]) > 1.5:
+            mujoco.mj_resetData(model, data)
+            data.qpos[:] = qpos0
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+def test_bare_mj_step(benchmark, stage):
+    env = E.load(stage=stage, seed=0)
+    model = env.physics.model.ptr
+    data = mujoco.MjData(model)
+    nsub = round(E.CONTROL_TIMESTEP / model.opt.timestep)
+    commands = [nav._WHEEL_SPEEDS[a] for a in _actions()]
+    benchmark.pedantic(
+        _bare_block,
+        args=(model, data, model.qpos0.copy(), commands, nsub),
+        rounds=30,
+        warmup_rounds=2,
+    )
+    _record(benchmark, f"bare mj_step stage {stage}")
+
+
+def test_report():
+    if not _RESULTS:
+        pytest.skip("benchmarks disabled (run with --benchmark-enable)")
+    print("\ncontrol steps/s (0.2 s simulated each), best round:")
+    for key, value in _RESULTS.items():
+        print(f"  {key:32s} {value:9.0f}")
+    for stage in (1, 2):
+        env_key, bare_key = f"env.step stage {stage}", f"bare mj_step stage {stage}"
+        if env_key in _RESULTS and bare_key in _RESULTS:
+            ratio = _RESULTS[env_key] / _RESULTS[bare_key]
+            print(f"  stage {stage}: env.step / bare floor = {ratio:.0%}")
