@@ -7,16 +7,19 @@ Every figure is in control steps (0.2 s of simulated time) per second on one cor
   reward, observation, TimeStep), auto-resetting after collisions and timeouts;
 - stock step: the same env with dm_control's stock Physics.step (sensors every substep);
 - bare mj_step: mujoco.mj_step(model, data, 20) with random wheel commands and the
-  sensors enabled as compiled, i.e. the physics floor for the same simulated time.
+  sensors enabled as compiled: the physics floor for the same simulated time;
+- bare mj_step, sensors off: the same with mjDSBL_SENSOR, the floor without any rays.
 """
 
-import mujoco
 import numpy as np
 import pytest
-from dm_control import mujoco as dm_mujoco
 
+# repro.env first: it picks the headless GL backend before mujoco/dm_control are imported.
 import repro.env as E
 from repro.env import navigation as nav
+
+mujoco = nav.mujoco
+dm_mujoco = nav.dm_mujoco
 
 BLOCK = 200  # control steps per benchmark call: keeps timer overhead out of the figure
 _RESULTS = {}
@@ -59,31 +62,39 @@ def test_env_step_stock_physics_step(benchmark):
     _record(benchmark, "env.step stage 1, stock step")
 
 
-def _bare_block(model, data, qpos0, commands, nsub):
+def _bare_block(model, data, qpos0, commands, nsub, sensors=True, cylinders=()):
+    if not sensors:
+        model.opt.disableflags |= nav._SENSOR_BIT
     for left, right in commands:
         data.ctrl[0] = left
         data.ctrl[1] = right
         mujoco.mj_step(model, data, nsub)
-        # Keep it driving in open space like the env (which resets on collision).
-        if abs(data.qpos[0]) > 1.5 or abs(data.qpos[1]) > 1.5:
+        # Keep it in open space like the env, which resets before touching anything.
+        x, y = data.qpos[0], data.qpos[1]
+        near = any((x - cx) ** 2 + (y - cy) ** 2 < 0.16 for cx, cy in cylinders)
+        if near or abs(x) > 1.6 or abs(y) > 1.6:
             mujoco.mj_resetData(model, data)
             data.qpos[:] = qpos0
+    model.opt.disableflags &= ~nav._SENSOR_BIT
 
 
+@pytest.mark.parametrize("sensors", [True, False], ids=["sensors", "no_sensors"])
 @pytest.mark.parametrize("stage", [1, 2])
-def test_bare_mj_step(benchmark, stage):
+def test_bare_mj_step(benchmark, stage, sensors):
     env = E.load(stage=stage, seed=0)
     model = env.physics.model.ptr
     data = mujoco.MjData(model)
     nsub = round(E.CONTROL_TIMESTEP / model.opt.timestep)
     commands = [nav._WHEEL_SPEEDS[a] for a in _actions()]
+    cylinders = nav.OBSTACLE_POSITIONS if stage >= 2 else ()
     benchmark.pedantic(
         _bare_block,
-        args=(model, data, model.qpos0.copy(), commands, nsub),
+        args=(model, data, model.qpos0.copy(), commands, nsub, sensors, cylinders),
         rounds=30,
         warmup_rounds=2,
     )
-    _record(benchmark, f"bare mj_step stage {stage}")
+    suffix = "" if sensors else ", sensors off"
+    _record(benchmark, f"bare mj_step stage {stage}{suffix}")
 
 
 def test_report():
@@ -91,9 +102,10 @@ def test_report():
         pytest.skip("benchmarks disabled (run with --benchmark-enable)")
     print("\ncontrol steps/s (0.2 s simulated each), best round:")
     for key, value in _RESULTS.items():
-        print(f"  {key:32s} {value:9.0f}")
+        print(f"  {key:36s} {value:9.0f}")
     for stage in (1, 2):
-        env_key, bare_key = f"env.step stage {stage}", f"bare mj_step stage {stage}"
-        if env_key in _RESULTS and bare_key in _RESULTS:
-            ratio = _RESULTS[env_key] / _RESULTS[bare_key]
-            print(f"  stage {stage}: env.step / bare floor = {ratio:.0%}")
+        env_key = f"env.step stage {stage}"
+        for bare_key in (f"bare mj_step stage {stage}", f"bare mj_step stage {stage}, sensors off"):
+            if env_key in _RESULTS and bare_key in _RESULTS:
+                ratio = _RESULTS[env_key] / _RESULTS[bare_key]
+                print(f"  {env_key} / {bare_key}: {ratio:.0%}")

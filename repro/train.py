@@ -199,6 +199,7 @@ def train(
 
     bar = _progress_bar(config, runs, progress)
     start = time.perf_counter()
+    failures: list[str] = []
     try:
         while runs:
             actions, max_q = agent.act()
@@ -219,12 +220,15 @@ def train(
                 if not np.isnan(losses[k]):
                     run.loss_sum += float(losses[k])
                     run.loss_n += 1
-            if not ended:
-                continue
-            finished = []
+            leaving = set()
+            for k, why in agent.failed.items():
+                failures.append(_fail_run(runs[k], config, why))
+                leaving.add(k)
             for k in ended:
+                if k in leaving:
+                    continue
                 run = runs[k]
-                _end_episode(run, agent, k, config, cases, start, device)
+                _end_episode(run, agent, k, config, cases, start)
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(_recent(runs), refresh=False)
@@ -232,27 +236,35 @@ def train(
                     on_episode(config.method, run.seed, run.episode)
                 if run.episode >= config.episodes:
                     finish_run(run, config)
-                    finished.append(k)
+                    leaving.add(k)
                 else:
                     agent.begin_episode(k, nav.flatten_observation(run.env.reset().observation))
-            if finished:
-                keep = [k for k in range(len(runs)) if k not in finished]
+            if leaving:
+                keep = [k for k in range(len(runs)) if k not in leaving]
                 agent.keep(keep)
                 runs = [runs[k] for k in keep]
-    except NonFiniteError as e:
-        ep = {run.seed: run.episode + 1 for run in runs}
-        raise NonFiniteError(
-            f"{config.method}: {e} (episode in progress per seed: {ep}; the last snapshot is kept)"
-        ) from e
     finally:
         if bar is not None:
             bar.close()
+    if failures:
+        raise NonFiniteError("; ".join(failures))
     return dirs
 
 
-def _end_episode(
-    run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases, start, device
-) -> None:
+def _fail_run(run: SeedRun, config: RunConfig, why: str) -> str:
+    """Stop one seed: record why and where; its last good snapshot stays for inspection."""
+    message = (
+        f"{config.method} seed {run.seed}: {why} in episode {run.episode + 1}, "
+        f"step {run.steps} (last snapshot kept in {run.dir / 'snapshot'})"
+    )
+    artifacts.atomic_write_json(
+        run.dir / "failed.json",
+        {"error": message, "episode": run.episode + 1, "step": run.steps},
+    )
+    return message
+
+
+def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases, start) -> None:
     task = run.env.task
     run.episode += 1
     run.rows.append(

@@ -40,7 +40,7 @@ TORCH_STREAM = 2
 
 
 class NonFiniteError(FloatingPointError):
-    """A loss or Q-value became NaN/inf: the run stops rather than train on garbage."""
+    """A loss or Q-value became NaN/inf: that seed's run stops rather than train on garbage."""
 
 
 def seed_streams(seed: int, stream: int) -> np.random.SeedSequence:
@@ -91,6 +91,7 @@ class DQNAgent:
         self.prev_action = np.zeros(s, dtype=np.int64)
         self.env_steps = np.zeros(s, dtype=np.int64)
         self.updates = np.zeros(s, dtype=np.int64)
+        self.failed: dict[int, str] = {}  # batch index -> why that seed must stop
 
     # -- acting (Algorithm 1, lines 4 and 6-8) ------------------------------------------------
     def begin_episode(self, k: int, obs: np.ndarray) -> None:
@@ -103,9 +104,11 @@ class DQNAgent:
         windows = np.stack([r.latest_window() for r in self.replays])[:, None]
         q = self.online(torch.from_numpy(windows).to(self.device))[:, 0]
         q = q.cpu().numpy()
-        if not np.isfinite(q).all():
-            bad = [self.seeds[k] for k in np.flatnonzero(~np.isfinite(q).all(axis=1))]
-            raise NonFiniteError(f"non-finite Q-values for seed(s) {bad}")
+        bad = ~np.isfinite(q).all(axis=1)
+        if bad.any():  # the seed is stopped by the caller; the others must go on unaffected
+            for k in np.flatnonzero(bad):
+                self.failed.setdefault(int(k), "non-finite Q-value")
+            q[bad] = 0.0
         return q
 
     def act(self) -> tuple[np.ndarray, np.ndarray]:
@@ -179,9 +182,12 @@ class DQNAgent:
         # Seeds share no parameters, so the sum's gradient is each seed's own gradient.
         (per_seed * active).sum().backward()
         losses_now = per_seed.detach().cpu().numpy()
-        if not np.isfinite(losses_now[ready]).all():
-            bad = [self.seeds[k] for k in np.flatnonzero(ready & ~np.isfinite(losses_now))]
-            raise NonFiniteError(f"non-finite loss for seed(s) {bad}")
+        bad = ready & ~np.isfinite(losses_now)
+        if bad.any():  # never apply a non-finite update; the caller stops those seeds
+            for k in np.flatnonzero(bad):
+                self.failed.setdefault(int(k), "non-finite loss")
+            ready = ready & ~bad
+            active = torch.from_numpy(ready).to(dev)
         self.optimizer.step(None if ready.all() else active)
         self.updates[ready] += 1
         losses[ready] = losses_now[ready]
@@ -208,6 +214,7 @@ class DQNAgent:
             setattr(self, name, [getattr(self, name)[i] for i in indices])
         for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):
             setattr(self, name, getattr(self, name)[indices])
+        self.failed = {indices.index(k): why for k, why in self.failed.items() if k in indices}
 
     def seed_state(self, k: int) -> dict:
         """Seed k's tensors and scalars (its replay memory is saved separately, in chunks)."""

@@ -517,8 +517,8 @@ class Navigation(base.Task):
         self._set_goal_distance()
 
     # Episode state, for get_state / set_state.
-    def get_state(self):
-        """Task part of the episode state, as plain python / numpy values."""
+    def get_task_state(self):
+        """Task part of module `get_state(env)`, as plain python / numpy values."""
         name, keys, pos, has_gauss, cached = self.random.get_state()
         return {
             "stage": int(self.stage),
@@ -539,8 +539,8 @@ class Navigation(base.Task):
             },
         }
 
-    def set_state(self, state):
-        """Restores `get_state()` output (the task part only; see module `set_state`)."""
+    def set_task_state(self, state):
+        """Restores `get_task_state()` output (the task part of module `set_state`)."""
         if int(state["stage"]) != self.stage:
             raise ValueError(
                 f"State is of stage {state['stage']}, this task is stage {self.stage}."
@@ -599,7 +599,7 @@ def get_state(env):
     return {
         "version": 1,
         "physics": buf,
-        "task": env.task.get_state(),
+        "task": env.task.get_task_state(),
         "environment": {
             "step_count": int(env._step_count),
             "reset_next_step": bool(env._reset_next_step),
@@ -614,7 +614,7 @@ def set_state(env, state):
     buf = np.asarray(state["physics"], dtype=np.float64)
     if buf.shape != (mujoco.mj_stateSize(m, _STATE_SPEC),):
         raise ValueError("Physics state size does not match this model (another stage?).")
-    env.task.set_state(state["task"])
+    env.task.set_task_state(state["task"])
     mujoco.mj_setState(m, d, buf, _STATE_SPEC)
     # Recompute positions, contacts and sensors, as the last step's mj_step1 had done.
     physics.forward()
