@@ -5,8 +5,8 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 METHODS       ?= dqn,dqn_gru,dqn_gru_skip
-SEEDS         ?= 0-4
-EPISODES      ?= 3000
+SEEDS         ?= 5
+EPISODES      ?=
 CHECKPOINTS   ?= 500,1000,3000
 EVAL_EPISODES ?= 100
 JOBS          ?= 2
@@ -29,8 +29,9 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(PY) -m repro reproduce --methods $(METHODS) --seeds $(SEEDS) --episodes $(EPISODES) \
-	  --checkpoints $(CHECKPOINTS) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(DATA)
+	$(PY) -m repro reproduce --methods $(METHODS) --num-seeds $(SEEDS) \
+	  $(if $(EPISODES),--episodes $(EPISODES)) --checkpoints $(CHECKPOINTS) \
+	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(DATA)
 	$(MAKE) figures
 
 figures: $(STAMP)

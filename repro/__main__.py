@@ -154,7 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the whole grid: methods x seeds, then figures")
     p.add_argument("--methods", type=parse_methods, default=list(METHODS))
-    p.add_argument("--seeds", type=parse_seeds, default=list(range(5)))
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
+    seeds.add_argument("--num-seeds", type=positive_int, help="N means seeds 0..N-1")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
     p.add_argument("--data", default="data")
     p.add_argument("--executor", choices=["local", "slurm", "submitit-local"], default="local")
@@ -249,6 +251,8 @@ def cmd_reproduce(args) -> int:
 
     options = _run_options(args)
     configs = [make_run_config(m, **options) for m in args.methods]
+    if args.seeds is None:
+        args.seeds = list(range(args.num_seeds or 5))
     data = Path(args.data)
     grid = {
         "methods": args.methods,

@@ -10,6 +10,7 @@ local executor, used by the tests to exercise the SLURM code path without a clus
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing as mp
 import queue
@@ -22,9 +23,10 @@ from pathlib import Path
 from repro.config import RunConfig
 from repro.train import is_finished, run_dir, train
 
-# Per env step of a lockstep group of S seeds: FIXED[network] + PER_SEED[network] * S (ms).
-FIXED_MS = {"mlp": 0.65, "gru": 2.1}
-PER_SEED_MS = {"mlp": 0.5, "gru": 1.1}
+# Milliseconds per env step of a lockstep group of S seeds, env included, measured on the
+# 2-core reference machine (make bench): FIXED[network] + PER_SEED[network] * S.
+FIXED_MS = {"mlp": 0.65, "gru": 1.3}
+PER_SEED_MS = {"mlp": 0.37, "gru": 1.25}
 
 
 @dataclass(frozen=True)
@@ -60,20 +62,26 @@ def plan(
     out: Path,
     group_size: int | None = None,
 ) -> list[Job]:
-    """Lockstep groups of the unfinished runs, largest first (the order to submit)."""
-    pending = {
-        c.method: [s for s in seeds if not is_finished(run_dir(out, c.method, s))] for c in configs
-    }
-    sizes = [group_size] if group_size else range(1, max(1, len(seeds)) + 1)
+    """Lockstep groups of the unfinished runs, largest first (the order to submit).
+
+    Each method's seeds are split into groups of one size per method; the sizes minimise
+    the cost model's makespan on ``workers`` (ties go to larger groups: fewer processes).
+    """
+    pending = [
+        (c, [s for s in seeds if not is_finished(run_dir(out, c.method, s))]) for c in configs
+    ]
+    pending = [(c, todo) for c, todo in pending if todo]
+    if not pending:
+        return []
+    options = [[group_size] if group_size else list(range(len(todo), 0, -1)) for _, todo in pending]
     best = None
-    for size in sizes:
+    for sizes in itertools.product(*options):
         jobs = [
             Job(c, chunk)
-            for c in configs
-            if pending[c.method]
-            for chunk in _chunks(pending[c.method], size)
+            for (c, todo), size in zip(pending, sizes, strict=True)
+            for chunk in _chunks(todo, size)
         ]
-        makespan = _schedule(jobs, workers) if jobs else 0.0
+        makespan = _schedule(jobs, workers)
         if best is None or makespan < best[0] - 1e-9:
             best = (makespan, jobs)
     return sorted(best[1], key=Job.cost, reverse=True)

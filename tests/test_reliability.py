@@ -18,21 +18,34 @@ from repro.config import make_run_config
 from repro.train import load_checkpoint, run_dir, train
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--checkpoints", "4,8", "--episodes", "8", "--eval-episodes", "3", "--snapshot-every",
-        "2", "--no-progress"]
+ARGS = [
+    "--checkpoints",
+    "4,8",
+    "--episodes",
+    "8",
+    "--eval-episodes",
+    "3",
+    "--snapshot-every",
+    "2",
+    "--no-progress",
+]
 
 
 def _cli(*args):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([sys.executable, "-m", "repro", *args], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-m", "repro", *args],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 @pytest.mark.parametrize("method", ["dqn", "dqn_gru_skip"])
 def test_sigkill_at_a_random_point_then_resume_gives_identical_files(tmp_path, method):
     reference = tmp_path / "reference"
-    cfg = make_run_config(method, episodes=8, checkpoints=(4, 8), eval_episodes=3,
-                          snapshot_every=2)
+    cfg = make_run_config(method, episodes=8, checkpoints=(4, 8), eval_episodes=3, snapshot_every=2)
     (ref_dir,) = train(cfg, [0], reference, progress=False)
 
     out = tmp_path / "killed"
@@ -57,8 +70,9 @@ def test_sigkill_at_a_random_point_then_resume_gives_identical_files(tmp_path, m
 
 
 def test_resume_in_process_matches_an_uninterrupted_run(tmp_path):
-    cfg = make_run_config("dqn_gru", episodes=6, checkpoints=(6,), eval_episodes=2,
-                          snapshot_every=3)
+    cfg = make_run_config(
+        "dqn_gru", episodes=6, checkpoints=(6,), eval_episodes=2, snapshot_every=3
+    )
     (ref,) = train(cfg, [5], tmp_path / "ref", progress=False)
     # Stop right after the snapshot at episode 3 by training a 3-episode prefix... simulated by
     # raising from the progress callback once the snapshot exists.
@@ -80,8 +94,7 @@ def test_resume_in_process_matches_an_uninterrupted_run(tmp_path):
 
 
 def test_a_corrupt_snapshot_is_reported_with_its_path(tmp_path):
-    cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2,
-                          snapshot_every=2)
+    cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2, snapshot_every=2)
 
     def stop(method, seed, episode):
         if episode == 3:
@@ -97,8 +110,7 @@ def test_a_corrupt_snapshot_is_reported_with_its_path(tmp_path):
 
 
 def test_a_tampered_replay_chunk_is_detected(tmp_path):
-    cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2,
-                          snapshot_every=2)
+    cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2, snapshot_every=2)
 
     def stop(method, seed, episode):
         if episode == 3:
@@ -138,8 +150,7 @@ def test_a_crafted_pickle_checkpoint_is_refused_without_running_code(tmp_path):
 
 
 def test_non_finite_loss_stops_that_seed_only(tmp_path, monkeypatch):
-    cfg = make_run_config("dqn", episodes=4, checkpoints=(4,), eval_episodes=2,
-                          snapshot_every=1)
+    cfg = make_run_config("dqn", episodes=4, checkpoints=(4,), eval_episodes=2, snapshot_every=1)
     (alone,) = train(cfg, [0], tmp_path / "alone", progress=False)
 
     original = DQNAgent.learn

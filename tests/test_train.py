@@ -17,8 +17,14 @@ torch.set_num_threads(1)
 
 
 def small(method, episodes=6, checkpoints=(3, 6), eval_episodes=4, **kw):
-    return make_run_config(method, episodes=episodes, checkpoints=checkpoints,
-                           eval_episodes=eval_episodes, snapshot_every=2, **kw)
+    return make_run_config(
+        method,
+        episodes=episodes,
+        checkpoints=checkpoints,
+        eval_episodes=eval_episodes,
+        snapshot_every=2,
+        **kw,
+    )
 
 
 @pytest.mark.parametrize("method", list(METHODS))
@@ -78,8 +84,7 @@ def test_checkpoint_round_trip_reproduces_the_recorded_evaluation(tmp_path):
     cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
     ((results, _),) = evaluate(net, config.agent, config.task, cases, config.eval_seed)
     recorded = pd.read_csv(d / "eval_4.csv")
-    pd.testing.assert_frame_equal(results.reset_index(drop=True), recorded,
-                                  check_dtype=False)
+    pd.testing.assert_frame_equal(results.reset_index(drop=True), recorded, check_dtype=False)
 
 
 def test_evaluation_cases_are_fixed_and_disjoint_from_training_goals():

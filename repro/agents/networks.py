@@ -115,10 +115,14 @@ class StackedQNetwork(nn.Module):
         # Time-distributed dense layer and the GRU's input projection for all steps at once.
         x = torch.relu(torch.baddbmm(self.b_in, windows.reshape(s, b * hist, d), self.w_in))
         gates_x = torch.baddbmm(self.b_ih, x, self.w_ih).reshape(s, b, hist, 3 * h)
-        state = windows.new_zeros(s, b, h)
+        state = None  # the zero initial state: its recurrent product is just the bias
         # unbind (not indexing) keeps backward from zero-filling whole buffers per step.
         for gx in gates_x.unbind(dim=2):
-            gh = torch.baddbmm(self.b_hh, state, self.w_hh)
+            if state is None:
+                gh = self.b_hh.expand(s, b, 3 * h)
+                state = windows.new_zeros(s, b, h)
+            else:
+                gh = torch.baddbmm(self.b_hh, state, self.w_hh)
             xr, xz, xn = gx.chunk(3, dim=-1)
             hr, hz, hn = gh.chunk(3, dim=-1)
             r = torch.sigmoid(xr + hr)
