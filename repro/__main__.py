@@ -18,6 +18,13 @@ class UsageError(Exception):
     pass
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line naming the problem (then exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def parse_seeds(text: str) -> list[int]:
     """'0,1,2' or '0-4' (inclusive) or a mix ('0-2,7'); non-negative, no duplicates."""
     seeds: list[int] = []
@@ -135,8 +142,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m repro", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineParser(prog="python -m repro", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("train", help="train one method for some seeds (in lockstep)")
     p.add_argument("--method", required=True, choices=list(METHODS))
@@ -198,12 +205,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def cmd_train(args) -> int:
+    config = make_run_config(args.method, **_run_options(args))  # validate before heavy imports
     import torch
 
     from repro.train import train
 
     torch.set_num_threads(1)
-    config = make_run_config(args.method, **_run_options(args))
     dirs = train(config, args.seeds, args.out, device=args.device, progress=not args.no_progress)
     for d in dirs:
         print(d)

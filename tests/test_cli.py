@@ -1,0 +1,144 @@
+"""Bad input: a one-line error naming the value and what is allowed, exit status 2, and
+nothing already written is touched."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from repro.__main__ import main, parse_seeds
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_main(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err
+    return exit_info.value.code, err
+
+
+@pytest.fixture
+def existing_output(tmp_path):
+    """An output directory with a file in it; the bad commands must leave it untouched."""
+    out = tmp_path / "runs"
+    (out / "dqn" / "seed0").mkdir(parents=True)
+    keep = out / "dqn" / "seed0" / "episodes.csv"
+    keep.write_text("episode\n1\n")
+    return out, keep, keep.stat().st_mtime_ns
+
+
+def config_file(tmp_path, obj):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(obj))
+    return str(path)
+
+
+CASES = {
+    "unknown method": (["train", "--method", "ppo"], "ppo"),
+    "negative seed": (["train", "--method", "dqn", "--seeds", "-1"], "-1"),
+    "non-integer seed": (["train", "--method", "dqn", "--seeds", "1.5"], "1.5"),
+    "duplicate seeds": (["train", "--method", "dqn", "--seeds", "0,0"], "distinct"),
+    "zero episodes": (["train", "--method", "dqn", "--episodes", "0"], "'0'"),
+    "non-integer episodes": (["train", "--method", "dqn", "--episodes", "2.5"], "2.5"),
+    "decreasing checkpoints": (
+        ["train", "--method", "dqn", "--episodes", "30", "--checkpoints", "20,10"],
+        "strictly increasing",
+    ),
+    "checkpoint beyond episodes": (
+        ["train", "--method", "dqn", "--episodes", "10", "--checkpoints", "5,20"],
+        "exceed episodes",
+    ),
+    "zero eval episodes": (["train", "--method", "dqn", "--eval-episodes", "0"], "'0'"),
+    "unknown methods list": (["reproduce", "--methods", "dqn,a2c"], "a2c"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_bad_arguments_exit_2_with_one_line(name, capsys, existing_output):
+    argv, expected = CASES[name]
+    out, keep, stamp = existing_output
+    argv = argv + (["--out", str(out)] if argv[0] == "train" else ["--data", str(out)])
+    code, err = run_main(argv, capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "error" in lines[0] and expected in lines[0], err
+    assert keep.read_text() == "episode\n1\n" and keep.stat().st_mtime_ns == stamp
+
+
+CONFIGS = {
+    "skip < 1": ({"agent": {"action_skip": 0}}, "action_skip"),
+    "history < 1": ({"agent": {"history": 0}}, "history"),
+    "epsilon > 1": ({"agent": {"epsilon_start": 1.5}}, "epsilon_start"),
+    "epsilon < 0": ({"agent": {"epsilon_min": -0.5}}, "epsilon_min"),
+    "unknown stage": ({"task": {"stage": 7}}, "stage"),
+    "unknown top-level key": ({"foo": 1}, "foo"),
+    "unknown agent key": ({"agent": {"lr": 0.1}}, "lr"),
+}
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_bad_config_files_exit_2_with_one_line(name, capsys, tmp_path, existing_output):
+    obj, expected = CONFIGS[name]
+    out, keep, stamp = existing_output
+    argv = [
+        "train",
+        "--method",
+        "dqn_gru",
+        "--out",
+        str(out),
+        "--config",
+        config_file(tmp_path, obj),
+    ]
+    code, err = run_main(argv, capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], err
+    assert keep.stat().st_mtime_ns == stamp
+
+
+def test_unreadable_config_file(capsys, tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text("{not json")
+    code, err = run_main(["train", "--method", "dqn", "--config", str(bad)], capsys)
+    assert code == 2 and str(bad) in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["figures", "--data", "/nonexistent/data"],
+        ["evaluate", "--run", "/nonexistent/run", "--checkpoint", "10"],
+    ],
+)
+def test_missing_directories(argv, capsys):
+    code, err = run_main(argv, capsys)
+    assert code == 2 and "/nonexistent" in err and "does not exist" in err
+
+
+def test_evaluate_names_the_available_checkpoints(capsys, tmp_path):
+    (tmp_path / "checkpoint_5.pt").write_bytes(b"")
+    code, err = run_main(["evaluate", "--run", str(tmp_path), "--checkpoint", "7"], capsys)
+    assert code == 2 and "checkpoint_5.pt" in err
+
+
+def test_seed_lists():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,1,2") == [0, 1, 2]
+    assert parse_seeds("3") == [3]
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+
+
+def test_real_process_exit_status():
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run(
+        [sys.executable, "-m", "repro", "train", "--method", "dqn", "--seeds", "x"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "'x'" in proc.stderr
