@@ -16,13 +16,14 @@ import pytest
 
 # repro.env first: it picks the headless GL backend before mujoco/dm_control are imported.
 import repro.env as E
+from benchmarks.conftest import NOTES
+from benchmarks.conftest import RESULTS as _RESULTS
 from repro.env import navigation as nav
 
 mujoco = nav.mujoco
 dm_mujoco = nav.dm_mujoco
 
 BLOCK = 200  # control steps per benchmark call: keeps timer overhead out of the figure
-_RESULTS = {}
 
 
 def _actions(n=BLOCK, seed=0):
@@ -109,3 +110,4 @@ def test_report():
             if env_key in _RESULTS and bare_key in _RESULTS:
                 ratio = _RESULTS[env_key] / _RESULTS[bare_key]
                 print(f"  {env_key} / {bare_key}: {ratio:.0%}")
+                NOTES.append(f"{env_key} / {bare_key}: {ratio:.0%}")
