@@ -12,6 +12,7 @@ from pathlib import Path
 
 from repro.artifacts import atomic_write_text
 from repro.report import stats
+from repro.report.claims import claims_markdown, claims_table
 from repro.report.data import Dataset, load
 from repro.report.figures import make_figures
 from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_markdown
@@ -34,5 +35,7 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
     atomic_write_text(tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings))
+    claims = claims_table(ds, per_seed)
+    atomic_write_text(tables_dir / "claims.md", claims_markdown(claims))
     make_figures(ds, table, per_seed, Path(figures_dir))
     return warnings

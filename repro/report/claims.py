@@ -1,0 +1,199 @@
+"""The paper's claims, one by one, tested on the data (``paper_tables/claims.md``).
+
+Each claim compares per-seed numbers between methods with Welch's t-test; the p-values of
+a claim's family (its pairs) are Holm-corrected. A verdict says whether the difference has
+the paper's direction and whether it is significant at 0.05 after correction.
+
+Claims (Section III.B, Table IV, Fig. 6, Fig. 7):
+  C1  success rate: dqn_gru_skip > dqn_gru > dqn at 500, 1000 and 3000 episodes
+  C2  time to goal: dqn_gru_skip < dqn_gru < dqn at the same checkpoints
+  C3  Fig. 6, "the total reward tends to less diverge": fewer collisions during training
+      with the GRU and skipping than with DQN alone (collision fraction of the episodes
+      after epsilon reaches its floor, and the spread of total reward there)
+  C4  Fig. 7, "the Q-value of the proposed algorithm is increased faster than the DQN
+      alone": mean max-Q over the first 500 episodes, and the episode at which the smoothed
+      max-Q first reaches 90% of its final level
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from repro.report import stats
+from repro.report.data import Dataset
+
+PAIRS = [("dqn_gru_skip", "dqn_gru"), ("dqn_gru_skip", "dqn"), ("dqn_gru", "dqn")]
+EPSILON_FLOOR_EPISODE = 300  # 0.99**299 < 0.05: epsilon is at its floor from here on
+COLUMNS = [
+    "claim",
+    "measure",
+    "episodes",
+    "better",
+    "worse",
+    "mean_better",
+    "mean_worse",
+    "paper_direction",
+    "t",
+    "p",
+    "p_holm",
+    "cohens_d",
+    "n_better",
+    "n_worse",
+    "verdict",
+]
+
+
+def _per_seed_training(ds: Dataset, measure) -> dict[str, np.ndarray]:
+    out = {}
+    for method in ds.methods:
+        values = [
+            measure(run.episodes)
+            for run in ds.runs_of(method)
+            if run.episodes is not None and len(run.episodes)
+        ]
+        out[method] = np.array([v for v in values if np.isfinite(v)], dtype=float)
+    return out
+
+
+def _collision_fraction(ep: pd.DataFrame) -> float:
+    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]
+    return float(late["collided"].mean()) if len(late) else math.nan
+
+
+def _reward_spread(ep: pd.DataFrame) -> float:
+    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]
+    return float(late["total_reward"].std(ddof=1)) if len(late) > 1 else math.nan
+
+
+def _early_max_q(ep: pd.DataFrame) -> float:
+    early = ep[ep["episode"] <= 500]
+    return float(early["mean_max_q"].mean()) if len(early) else math.nan
+
+
+def _rise_episode(ep: pd.DataFrame, window: int = 50, level: float = 0.9) -> float:
+    """First episode at which the moving average of max-Q reaches `level` of its final value
+    (mean of the last 100 episodes). Lower = faster."""
+    q = ep["mean_max_q"].rolling(window, min_periods=1).mean().to_numpy()
+    final = float(ep["mean_max_q"].iloc[-100:].mean())
+    if not math.isfinite(final) or final <= 0:
+        return math.nan
+    hit = np.flatnonzero(q >= level * final)
+    return float(ep["episode"].iloc[hit[0]]) if hit.size else math.nan
+
+
+def _verdict(diff_sign_matches: bool, p_holm: float) -> str:
+    if not math.isfinite(p_holm):
+        return "not testable"
+    if diff_sign_matches:
+        return "supported" if p_holm < 0.05 else "paper's direction, not significant"
+    return "contradicted" if p_holm < 0.05 else "opposite direction, not significant"
+
+
+def _family(claim, measure, episodes, samples, higher_is_better, pairs=PAIRS):
+    rows = []
+    for better, worse in pairs:
+        a, b = samples.get(better, np.array([])), samples.get(worse, np.array([]))
+        t, p = stats.welch(a, b)
+        rows.append(
+            {
+                "claim": claim,
+                "measure": measure,
+                "episodes": episodes,
+                "better": better,
+                "worse": worse,
+                "mean_better": float(a.mean()) if a.size else math.nan,
+                "mean_worse": float(b.mean()) if b.size else math.nan,
+                "paper_direction": ">" if higher_is_better else "<",
+                "t": t,
+                "p": p,
+                "cohens_d": stats.cohens_d(a, b),
+                "n_better": a.size,
+                "n_worse": b.size,
+            }
+        )
+    holm = stats.holm([r["p"] for r in rows])
+    for r, ph in zip(rows, holm, strict=True):
+        r["p_holm"] = float(ph)
+        diff = r["mean_better"] - r["mean_worse"]
+        matches = (diff > 0) if higher_is_better else (diff < 0)
+        r["verdict"] = _verdict(bool(matches), r["p_holm"])
+    return rows
+
+
+def claims_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for ckpt in ds.checkpoints:
+        at = per_seed[per_seed["episodes"] == ckpt] if len(per_seed) else per_seed
+        for claim, column, higher in (
+            ("C1", "success_rate", True),
+            ("C2", "time_to_goal_s", False),
+        ):
+            samples = {}
+            for m in ds.methods:
+                v = at.loc[at["method"] == m, column].to_numpy(dtype=float) if len(at) else []
+                samples[m] = np.asarray(v, dtype=float)[np.isfinite(v)]
+            rows += _family(claim, column, ckpt, samples, higher)
+    proposed_vs_dqn = [("dqn_gru_skip", "dqn"), ("dqn_gru", "dqn")]
+    rows += _family(
+        "C3",
+        f"collision fraction, episodes >= {EPSILON_FLOOR_EPISODE}",
+        "all",
+        _per_seed_training(ds, _collision_fraction),
+        False,
+        proposed_vs_dqn,
+    )
+    rows += _family(
+        "C3",
+        f"std of total reward, episodes >= {EPSILON_FLOOR_EPISODE}",
+        "all",
+        _per_seed_training(ds, _reward_spread),
+        False,
+        proposed_vs_dqn,
+    )
+    rows += _family(
+        "C4",
+        "mean max-Q, episodes 1-500",
+        "1-500",
+        _per_seed_training(ds, _early_max_q),
+        True,
+        proposed_vs_dqn,
+    )
+    rows += _family(
+        "C4",
+        "episode where smoothed max-Q reaches 90% of final",
+        "all",
+        _per_seed_training(ds, _rise_episode),
+        False,
+        proposed_vs_dqn,
+    )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def _fmt(x, spec=".3g") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def claims_markdown(table: pd.DataFrame) -> str:
+    lines = [
+        "# The paper's claims tested on our data",
+        "",
+        "Per-seed values, Welch's t-test, Holm correction within each claim's family "
+        "(the pairs of one claim and checkpoint). `better`/`worse` name the paper's "
+        "expected order; a verdict needs Holm p < 0.05. Generated by `make figures` "
+        "(`repro/report/claims.py`).",
+        "",
+        "| claim | measure | episodes | paper expects | mean (expected better) | "
+        "mean (expected worse) | Welch t | p (Holm) | Cohen's d | seeds | verdict |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---|---|",
+    ]
+    for r in table.itertuples():
+        lines.append(
+            f"| {r.claim} | {r.measure} | {r.episodes} | {r.better} {r.paper_direction} "
+            f"{r.worse} | {_fmt(r.mean_better)} | {_fmt(r.mean_worse)} | {_fmt(r.t)} | "
+            f"{_fmt(r.p_holm)} | {_fmt(r.cohens_d)} | {r.n_better}/{r.n_worse} | "
+            f"{r.verdict} |"
+        )
+    return "\n".join(lines) + "\n"
