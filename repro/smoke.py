@@ -14,21 +14,10 @@ from pathlib import Path
 import pandas as pd
 
 from repro.config import METHODS
+from repro.report.tables import TABLE_IV_COLUMNS
 
 SMOKE = {"seeds": "0-1", "checkpoints": "10,20,30", "eval_episodes": "10", "jobs": "2"}
-TABLE_COLUMNS = [
-    "method",
-    "episodes",
-    "seeds",
-    "success_rate",
-    "success_rate_ci_low",
-    "success_rate_ci_high",
-    "time_to_goal_s",
-    "time_to_goal_ci_low",
-    "time_to_goal_ci_high",
-    "paper_success_rate",
-    "paper_time_to_goal_s",
-]
+TABLE_COLUMNS = TABLE_IV_COLUMNS
 FIGURES = [
     "fig6_total_reward.png",
     "fig6_total_reward.pdf",

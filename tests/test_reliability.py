@@ -94,14 +94,7 @@ def test_resume_in_process_matches_an_uninterrupted_run(tmp_path):
 
 
 def test_a_corrupt_snapshot_is_reported_with_its_path(tmp_path):
-    cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2, snapshot_every=2)
-
-    def stop(method, seed, episode):
-        if episode == 3:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, [0], tmp_path, progress=False, on_episode=stop)
+    cfg = _interrupted_run(tmp_path)
     state = run_dir(tmp_path, "dqn", 0) / "snapshot" / "state.pt"
     data = state.read_bytes()
     state.write_bytes(data[: len(data) // 2])  # as an old, unsafe writer might leave it
@@ -110,6 +103,17 @@ def test_a_corrupt_snapshot_is_reported_with_its_path(tmp_path):
 
 
 def test_a_tampered_replay_chunk_is_detected(tmp_path):
+    cfg = _interrupted_run(tmp_path)
+    (chunk,) = (run_dir(tmp_path, "dqn", 0) / "snapshot").glob("replay_*.npz")
+    raw = bytearray(chunk.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(raw))
+    with pytest.raises(artifacts.CorruptFileError, match="checksum"):
+        train(cfg, [0], tmp_path, progress=False)
+
+
+def _interrupted_run(out):
+    """A dqn run stopped in its third episode, with a snapshot from episode 2."""
     cfg = make_run_config("dqn", episodes=6, checkpoints=(6,), eval_episodes=2, snapshot_every=2)
 
     def stop(method, seed, episode):
@@ -117,13 +121,8 @@ def test_a_tampered_replay_chunk_is_detected(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train(cfg, [0], tmp_path, progress=False, on_episode=stop)
-    (chunk,) = (run_dir(tmp_path, "dqn", 0) / "snapshot").glob("replay_*.npz")
-    raw = bytearray(chunk.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
-    chunk.write_bytes(bytes(raw))
-    with pytest.raises(artifacts.CorruptFileError, match="checksum"):
-        train(cfg, [0], tmp_path, progress=False)
+        train(cfg, [0], out, progress=False, on_episode=stop)
+    return cfg
 
 
 class _Payload:

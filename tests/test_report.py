@@ -302,3 +302,14 @@ def test_smoothing_and_band():
     ref = sps.t.interval(0.95, 1, loc=2.0, scale=sps.sem([1.0, 3.0]))
     assert (lo[0], hi[0]) == pytest.approx(ref)
     assert mean[2] == 2.5 and math.isnan(lo[2])
+
+
+def test_report_schemas_match_what_training_writes():
+    # The report restates the schemas so that it never imports torch/MuJoCo.
+    from repro.evaluate import EVAL_COLUMNS, PATH_COLUMNS
+    from repro.report import data
+    from repro.train import EPISODE_COLUMNS
+
+    assert list(data.EPISODE_COLUMNS) == EPISODE_COLUMNS
+    assert list(data.EVAL_COLUMNS) == EVAL_COLUMNS
+    assert list(data.PATH_COLUMNS) == PATH_COLUMNS

@@ -24,6 +24,9 @@ METHOD_LABELS = {
     "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
 }
 
+# The files' schemas as the training code writes them (repro.train.EPISODE_COLUMNS,
+# repro.evaluate.EVAL_COLUMNS / PATH_COLUMNS); restated here so that the report never imports
+# torch or MuJoCo. tests/test_report.py checks that both sides agree.
 EPISODE_COLUMNS = (
     "episode",
     "env_steps",
