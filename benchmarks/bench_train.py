@@ -118,3 +118,32 @@ def test_projection():
         f"{model:.2f} h for the same grid)"
     )
     assert math.isfinite(hours)
+
+
+def _agent_steps(agent, n, rng):
+    """n lockstep steps of act + observe + learn on synthetic observations (no env)."""
+    for _ in range(n):
+        actions, _ = agent.act()
+        for k in range(len(agent.seeds)):
+            agent.observe(k, int(actions[k]), 1.0, False, rng.random(26, dtype="float32"))
+        agent.learn()
+
+
+@pytest.mark.parametrize("n_seeds", [1, 5])
+@pytest.mark.parametrize("network", ["dqn", "dqn_gru"])
+def test_agent_update_cost(benchmark, network, n_seeds):
+    """Acting + one gradient step per env step, without the env: the learning floor."""
+    import numpy as np
+
+    from repro.agents.dqn import DQNAgent
+
+    torch.set_num_threads(1)
+    agent = DQNAgent(METHODS[network], list(range(n_seeds)), 26, 5)
+    rng = np.random.default_rng(0)
+    for k in range(n_seeds):
+        agent.begin_episode(k, rng.random(26, dtype="float32"))
+    _agent_steps(agent, 100, rng)  # past learning_starts
+    block = 100
+    benchmark.pedantic(_agent_steps, args=(agent, block, rng), rounds=5, warmup_rounds=1)
+    per_step = benchmark.stats.stats.min / block
+    RESULTS[f"agent only {network}, {n_seeds} seed(s) (seed-steps)"] = n_seeds / per_step
