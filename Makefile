@@ -49,7 +49,7 @@ smoke: $(STAMP)
 	$(PY) -m repro smoke
 
 bench: $(STAMP)
-	$(PY) -m pytest benchmarks -q --benchmark-enable -p no:cacheprovider -s
+	$(PY) -m pytest benchmarks -q -s --benchmark-enable -p no:cacheprovider -o python_files="bench_*.py"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check repro tests benchmarks
