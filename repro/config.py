@@ -136,10 +136,6 @@ class AgentConfig:
             f"({self.replay_capacity})",
         )
         _check(
-            self.learning_starts >= self.batch_size or self.learning_starts >= 1,
-            "learning_starts must be >= 1",
-        )
-        _check(
             self.target_update in ("steps", "per_episode"),
             f"target_update must be 'steps' or 'per_episode', got {self.target_update!r}",
         )

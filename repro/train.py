@@ -159,6 +159,15 @@ class SeedRun:
         self.steps = self.loss_n = 0
 
 
+def is_terminal(timestep, task) -> bool:
+    """A true terminal (no bootstrap): the episode ended by a collision.
+
+    Not ``discount == 0``: dm_control sets discount 1 whenever the step limit is reached, also
+    when the robot collides on that very step. A time-limit truncation bootstraps.
+    """
+    return bool(timestep.last() and task.collided)
+
+
 def is_finished(directory: Path) -> bool:
     return (directory / artifacts.MANIFEST).exists()
 
@@ -209,7 +218,7 @@ def train(
                 run.reward += ts.reward
                 run.max_q += float(max_q[k])
                 run.steps += 1
-                terminal = ts.last() and ts.discount == 0.0  # collision; time limit bootstraps
+                terminal = is_terminal(ts, run.env.task)
                 agent.observe(
                     k, int(actions[k]), ts.reward, terminal, nav.flatten_observation(ts.observation)
                 )

@@ -276,3 +276,16 @@ def test_methods_differ_only_in_network_history_and_skip():
     assert differing == {"network", "history", "action_skip"}
     assert (a["history"], b["history"], c["history"]) == (1, 4, 4)
     assert (a["action_skip"], b["action_skip"], c["action_skip"]) == (1, 1, 10)
+
+
+def test_a_seed_that_is_not_ready_draws_no_dropout_masks():
+    agent = DQNAgent(METHODS["dqn"], [0, 1], OBS, 5)
+    rng = np.random.default_rng(0)
+    agent.begin_episode(0, rng.random(OBS, dtype=np.float32))
+    agent.begin_episode(1, rng.random(OBS, dtype=np.float32))
+    for _ in range(70):
+        agent.observe(0, 1, 0.0, False, rng.random(OBS, dtype=np.float32))
+    before = [g.get_state().clone() for g in agent.torch_gens]
+    agent.learn()
+    assert torch.equal(agent.torch_gens[1].get_state(), before[1])  # seed 1: not ready
+    assert not torch.equal(agent.torch_gens[0].get_state(), before[0])  # seed 0 drew masks

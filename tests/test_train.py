@@ -114,3 +114,48 @@ def test_greedy_evaluation_respects_the_physical_speed_bound(tmp_path):
     assert (res.loc[ok, "time_to_goal_s"] <= bound[ok] + 1.0).all()  # and not much slower
     last = paths[paths["case"] == 1].iloc[-1]
     assert abs(last["x"] - 1.0) < 0.05 and abs(last["y"]) < 0.05
+
+
+def _steps_to_wall(start):
+    env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=50.0)
+    ts = nav.reset_to(env, start=start, goal=(-1.0, -1.0))
+    n = 0
+    while not ts.last():
+        ts = env.step(2)  # straight ahead
+        n += 1
+    assert env.task.collided
+    return n
+
+
+def test_a_collision_on_the_last_step_is_terminal_not_truncated():
+    from repro.train import is_terminal
+
+    start = (1.2, 0.3, 0.0)
+    n = _steps_to_wall(start)
+    env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=n * nav.CONTROL_TIMESTEP)
+    ts = nav.reset_to(env, start=start, goal=(-1.0, -1.0))
+    for _ in range(n):
+        ts = env.step(2)
+    assert ts.last() and env.task.collided and ts.reward == -100.0
+    assert ts.discount == 1.0  # dm_control's step limit overrides the task's discount 0 ...
+    assert is_terminal(ts, env.task)  # ... so training asks the task, not the discount
+    # and a plain time-out is not terminal
+    env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=(n - 3) * nav.CONTROL_TIMESTEP)
+    ts = nav.reset_to(env, start=start, goal=(-1.0, -1.0))
+    while not ts.last():
+        ts = env.step(2)
+    assert not env.task.collided and not is_terminal(ts, env.task)
+
+
+def test_gym_adapter_reports_a_last_step_collision_as_terminated():
+    n = _steps_to_wall((1.2, 0.3, 0.0))
+    genv = nav.make_gym(stage=1, seed=0, lidar_noise=0.0, time_limit=n * nav.CONTROL_TIMESTEP)
+    genv.reset(seed=0)
+    nav.reset_to(
+        genv.unwrapped._env if hasattr(genv.unwrapped, "_env") else genv.dm_env,
+        start=(1.2, 0.3, 0.0),
+        goal=(-1.0, -1.0),
+    )
+    for _ in range(n):
+        _, reward, terminated, truncated, _ = genv.step(2)
+    assert terminated and not truncated and reward == -100.0

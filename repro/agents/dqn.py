@@ -165,7 +165,7 @@ class DQNAgent:
             )
         dev = self.device
         obs_t, next_t = torch.from_numpy(obs).to(dev), torch.from_numpy(next_obs).to(dev)
-        masks = self._dropout_masks(b)
+        masks = self._dropout_masks(b, ready)
         with torch.no_grad():
             next_q = self.target(next_t).max(dim=2).values
             y = td_targets(
@@ -193,12 +193,18 @@ class DQNAgent:
         losses[ready] = losses_now[ready]
         return losses
 
-    def _dropout_masks(self, batch: int) -> torch.Tensor | None:
+    def _dropout_masks(self, batch: int, ready: np.ndarray) -> torch.Tensor | None:
+        """Per-seed dropout masks from each seed's own generator; a seed that does not train
+        this step draws nothing, so its stream does not depend on its batch."""
         p = self.config.dropout
         if self.config.network != "mlp" or p == 0.0:
             return None
+        shape = (batch, self.config.hidden)
         keep = torch.stack(
-            [torch.rand((batch, self.config.hidden), generator=g) >= p for g in self.torch_gens]
+            [
+                torch.rand(shape, generator=g) >= p if r else torch.ones(shape, dtype=torch.bool)
+                for g, r in zip(self.torch_gens, ready, strict=True)
+            ]
         )
         return (keep.to(torch.float32) / (1.0 - p)).to(self.device)
 
@@ -207,6 +213,7 @@ class DQNAgent:
         """Keep only the seeds at ``indices`` (the others finished)."""
         self.online.keep(indices)
         self.target.keep(indices)
+        self.target.requires_grad_(False)
         old = self.optimizer
         self.optimizer = StackedRMSprop(self.online.parameters(), old.lr, old.rho, old.eps)
         self.optimizer.square_avg = [v[indices].clone() for v in old.square_avg]

@@ -7,8 +7,10 @@ S = 1 is the ordinary single network. Inputs are (S, B, H, 26) windows of H obse
 outputs (S, B, 5) Q-values.
 
 Initialisation follows the Keras models of the original: Dense kernels ``lecun_uniform``
-with zero biases (ROBOTIS); the GRU uses Keras' defaults (glorot-uniform input kernel,
-orthogonal recurrent kernel, zero biases). Each seed draws from its own torch.Generator.
+with zero biases (ROBOTIS); the GRU's input kernel is glorot-uniform and its biases zero
+(Keras defaults), and each gate's 64x64 recurrent block is an orthogonal matrix (Keras makes
+the whole 64x192 recurrent kernel orthogonal, i.e. blocks ~1/sqrt(3) smaller). Each seed
+draws from its own torch.Generator.
 """
 
 from __future__ import annotations

@@ -111,6 +111,13 @@ class FlatObservation(gymnasium.ObservationWrapper):
             self.dm_env.task.restart()
         return super().reset(seed=seed, options=options)
 
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        if truncated and self.dm_env.task.collided:
+            # dm_control reports discount 1 at the step limit even for a collision there
+            terminated, truncated = True, False
+        return obs, reward, terminated, truncated, info
+
     def observation(self, observation):
         return flatten_observation(observation)
 
