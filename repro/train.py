@@ -78,6 +78,11 @@ def code_version() -> str:
     return h.hexdigest()[:16]
 
 
+# Hashed once, when training starts: the version of the code that actually runs, even if the
+# files change on disk while a long grid is going.
+CODE_VERSION = code_version()
+
+
 def versions() -> dict:
     from importlib.metadata import version
 
@@ -87,7 +92,7 @@ def versions() -> dict:
         "mujoco": version("mujoco"),
         "dm_control": version("dm-control"),
         "numpy": np.__version__,
-        "repro_code": code_version(),
+        "repro_code": CODE_VERSION,
     }
 
 
