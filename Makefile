@@ -13,6 +13,8 @@ JOBS          ?= 2
 DATA          ?= data
 FIGURES       ?= figures
 TABLES        ?= paper_tables
+# The report quotes paper_tables/: refreshed only when the tables are the committed ones.
+REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
@@ -35,7 +37,8 @@ reproduce: $(STAMP)
 	$(MAKE) figures
 
 figures: $(STAMP)
-	$(PY) -m repro figures --data $(DATA) --figures $(FIGURES) --tables $(TABLES)
+	$(PY) -m repro figures --data $(DATA) --figures $(FIGURES) --tables $(TABLES) \
+	  $(if $(REPORT),--report $(REPORT))
 
 # The README's test command: unit tests, then the reduced end-to-end pipeline.
 test: $(STAMP)

@@ -89,6 +89,13 @@ def existing_dir(text: str) -> Path:
     return path
 
 
+def existing_file(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"file {text!r} does not exist")
+    return path
+
+
 def _run_options(args) -> dict:
     """Run-config overrides from --config FILE and the command-line flags."""
     options: dict = {}
@@ -183,6 +190,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=existing_dir, default="data")
     p.add_argument("--figures", default="figures")
     p.add_argument("--tables", default="paper_tables")
+    p.add_argument(
+        "--report",
+        type=existing_file,
+        help="a markdown report whose GENERATED blocks quote the tables (e.g. REPRODUCTION.md)",
+    )
 
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
@@ -292,6 +304,12 @@ def cmd_figures(args) -> int:
     from repro.report import make_all
 
     make_all(args.data, args.figures, args.tables)
+    if args.report:
+        from repro.report.embed import refresh
+
+        # Block names are paths relative to the report's directory (the repository root).
+        for name in refresh(args.report, Path(args.report).resolve().parent):
+            print(f"{args.report}: refreshed the quote of {name}")
     return 0
 
 

@@ -46,3 +46,27 @@ def test_reversed_data_is_contradicted(tmp_path, monkeypatch):
         & (table["worse"] == "dqn")
     ].iloc[0]
     assert row["verdict"] == "contradicted"
+
+
+def test_saturated_success_is_no_difference_not_untestable(tmp_path, monkeypatch):
+    # Every seed of every method succeeds on every case (what our MuJoCo task gives): Welch
+    # is undefined, but "no difference" is a fact, not an untestable claim.
+    import test_report
+
+    for method in ("dqn", "dqn_gru", "dqn_gru_skip"):
+        monkeypatch.setitem(test_report.BASE, method, 1.0)
+    ds = load(make_data(tmp_path / "data", seeds=(0, 3, 6)))  # seed % 3 == 0: no case lost
+    table = claims_table(ds, per_seed_eval(ds))
+    c1 = table[table["claim"] == "C1"]
+    assert len(c1) == 9
+    assert (c1["mean_better"] == 1.0).all() and (c1["mean_worse"] == 1.0).all()
+    assert (c1["verdict"] == "no difference (every seed equal)").all(), c1["verdict"]
+
+
+def test_constant_but_different_groups_say_their_direction():
+    from repro.report.claims import _verdict
+
+    a, b = np.array([0.9, 0.9]), np.array([0.8, 0.8])
+    assert _verdict(True, float("nan"), a, b) == "paper's direction, no variance"
+    assert _verdict(False, float("nan"), a, b) == "opposite direction, no variance"
+    assert _verdict(True, float("nan"), a, np.array([0.8])) == "not testable"

@@ -27,3 +27,36 @@ def test_make_figures_regenerates_the_committed_table(tmp_path):
     make_all(DATA, tmp_path / "figures", tmp_path / "tables")
     for name in ("table_iv.csv", "claims.md"):
         assert (tmp_path / "tables" / name).read_bytes() == (TABLES / name).read_bytes(), name
+
+
+@pytest.mark.skipif(
+    not _committed(ROOT / "REPRODUCTION.md"), reason="no committed report yet (issue 7)"
+)
+def test_the_report_quotes_the_committed_tables():
+    from repro.report.embed import stale_blocks
+
+    text = (ROOT / "REPRODUCTION.md").read_text()
+    for name in ("paper_tables/table_iv.md", "paper_tables/claims.md"):
+        assert f"<!-- BEGIN GENERATED {name} -->" in text, name
+    assert stale_blocks(ROOT / "REPRODUCTION.md", ROOT) == []
+
+
+def _committed_manifests() -> list[Path]:
+    out = subprocess.run(
+        ["git", "ls-files", "data/runs/*/seed*/manifest.json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return [ROOT / line for line in out.stdout.split()]
+
+
+@pytest.mark.skipif(not _committed_manifests(), reason="no committed runs yet (issue 7)")
+def test_all_committed_runs_are_finished_and_share_one_code_version():
+    import json
+
+    manifests = [json.loads(p.read_text()) for p in _committed_manifests()]
+    assert {m["status"] for m in manifests} == {"finished"}
+    versions = {m["versions"]["repro_code"] for m in manifests}
+    assert len(versions) == 1, versions

@@ -84,8 +84,15 @@ def _rise_episode(ep: pd.DataFrame, window: int = 50, level: float = 0.9) -> flo
     return float(ep["episode"].iloc[hit[0]]) if hit.size else math.nan
 
 
-def _verdict(diff_sign_matches: bool, p_holm: float) -> str:
+def _verdict(diff_sign_matches: bool, p_holm: float, a: np.ndarray, b: np.ndarray) -> str:
     if not math.isfinite(p_holm):
+        # Welch is undefined when neither group varies; with enough seeds that is not
+        # "untestable" but a plain fact, e.g. every seed of both methods at 100% success.
+        if a.size >= 2 and b.size >= 2 and np.ptp(a) == 0 and np.ptp(b) == 0:
+            if a[0] == b[0]:
+                return "no difference (every seed equal)"
+            direction = "paper's direction" if diff_sign_matches else "opposite direction"
+            return f"{direction}, no variance"
         return "not testable"
     if diff_sign_matches:
         return "supported" if p_holm < 0.05 else "paper's direction, not significant"
@@ -119,7 +126,9 @@ def _family(claim, measure, episodes, samples, higher_is_better, pairs=PAIRS):
         r["p_holm"] = float(ph)
         diff = r["mean_better"] - r["mean_worse"]
         matches = (diff > 0) if higher_is_better else (diff < 0)
-        r["verdict"] = _verdict(bool(matches), r["p_holm"])
+        a = samples.get(r["better"], np.array([]))
+        b = samples.get(r["worse"], np.array([]))
+        r["verdict"] = _verdict(bool(matches), r["p_holm"], a, b)
     return rows
 
 
