@@ -29,41 +29,32 @@ def quoted(text: str) -> str:
     return re.sub(r"(?m)^(#+ )", r"#\1", text)
 
 
-def _check_markers(doc: str, path: Path) -> None:
-    begins = re.findall(r"<!-- BEGIN GENERATED ([^ ]+) -->", doc)
-    blocks = [m.group("name") for m in _BLOCK.finditer(doc)]
-    if begins != blocks:
-        raise CorruptFileError(f"{path}: a GENERATED block has no matching END marker")
-
-
-def _sources(doc: str, root: Path) -> dict[str, str]:
-    out = {}
-    for m in _BLOCK.finditer(doc):
-        name = m.group("name")
-        src = root / name
+def _read(report: Path, root: Path) -> tuple[str, dict[str, str], list[str]]:
+    """The report's text, the quoted text of every block's source, and the stale blocks."""
+    doc = report.read_text()
+    blocks = list(_BLOCK.finditer(doc))
+    if re.findall(r"<!-- BEGIN GENERATED ([^ ]+) -->", doc) != [m["name"] for m in blocks]:
+        raise CorruptFileError(f"{report}: a GENERATED block has no matching END marker")
+    sources = {}
+    for m in blocks:
+        src = root / m["name"]
         if not src.is_file():
             raise FileNotFoundError(f"{src}: quoted in the report but not generated")
-        out[name] = quoted(src.read_text())
-    return out
+        sources[m["name"]] = quoted(src.read_text())
+    stale = [m["name"] for m in blocks if m["body"] != sources[m["name"]]]
+    return doc, sources, stale
 
 
 def stale_blocks(report: Path, root: Path) -> list[str]:
     """Names of the blocks whose text differs from the file they quote (``root``-relative)."""
-    report = Path(report)
-    doc = report.read_text()
-    _check_markers(doc, report)
-    sources = _sources(doc, Path(root))
-    return [m.group("name") for m in _BLOCK.finditer(doc) if m.group("body") != sources[m["name"]]]
+    return _read(Path(report), Path(root))[2]
 
 
 def refresh(report: Path, root: Path) -> list[str]:
     """Rewrite the stale blocks of ``report`` (atomically); returns their names."""
     report = Path(report)
-    doc = report.read_text()
-    _check_markers(doc, report)
-    sources = _sources(doc, Path(root))
-    new = _BLOCK.sub(lambda m: m["begin"] + sources[m["name"]] + m["end"], doc)
-    stale = stale_blocks(report, root)
-    if new != doc:
+    doc, sources, stale = _read(report, Path(root))
+    if stale:
+        new = _BLOCK.sub(lambda m: m["begin"] + sources[m["name"]] + m["end"], doc)
         atomic_write_text(report, new)
     return stale
