@@ -313,3 +313,20 @@ def test_report_schemas_match_what_training_writes():
     assert list(data.EPISODE_COLUMNS) == EPISODE_COLUMNS
     assert list(data.EVAL_COLUMNS) == EVAL_COLUMNS
     assert list(data.PATH_COLUMNS) == PATH_COLUMNS
+
+
+def test_time_to_goal_note_names_seeds_without_a_success(tmp_path, monkeypatch):
+    # dqn at the first checkpoint: successes = round(20 * 0.05) - seed % 3 -> seed 0: 1 case,
+    # seeds 1 and 2: none, so its time to goal is seed 0's alone.
+    monkeypatch.setitem(BASE, "dqn", 0.05)
+    data = make_data(tmp_path / "data")
+    _, table = run_all(data, tmp_path / "out")
+    row = table[(table["method"] == "dqn") & (table["episodes"] == CHECKPOINTS[0])].iloc[0]
+    assert row["seeds"] == 3 and row["time_to_goal_s"] == pytest.approx(5.0)
+    md = (tmp_path / "out" / "paper_tables" / "table_iv.md").read_text()
+    first = f"| DQN alone | {CHECKPOINTS[0]} | 3 |"
+    line = next(ln for ln in md.splitlines() if ln.startswith(first))
+    assert line.endswith("| time to goal over 1 of 3 seeds (others: no success) |"), line
+    # Rows where every seed succeeded somewhere carry no note.
+    gru = next(ln for ln in md.splitlines() if ln.startswith(f"| DQN + GRU | {CHECKPOINTS[0]} |"))
+    assert gru.endswith("|  |"), gru

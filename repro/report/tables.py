@@ -176,9 +176,14 @@ def table_iv_markdown(
         "|---|---:|---:|---|---:|---|---:|---|",
     ]
     for r in table.itertuples(index=False):
-        note = ""
+        notes = []
         if r.seeds < n_expected:
-            note = f"incomplete ({r.seeds}/{n_expected} seeds)"
+            notes.append(f"incomplete ({r.seeds}/{n_expected} seeds)")
+        at = per_seed[(per_seed["method"] == r.method) & (per_seed["episodes"] == r.episodes)]
+        timed = int(np.isfinite(at["time_to_goal_s"].to_numpy(dtype=float)).sum())
+        if timed < r.seeds:
+            notes.append(f"time to goal over {timed} of {r.seeds} seeds (others: no success)")
+        note = "; ".join(notes)
         sr = _pct(r.success_rate) + _ci(
             100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
         )
