@@ -19,7 +19,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce skip-sweep figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -34,6 +34,19 @@ reproduce: $(STAMP)
 	$(PY) -m repro reproduce --methods $(METHODS) --num-seeds $(SEEDS) \
 	  $(if $(EPISODES),--episodes $(EPISODES)) --checkpoints $(CHECKPOINTS) \
 	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(DATA)
+	$(MAKE) figures
+
+# Supplementary (not in the paper): the GRU-DQN with other skip lengths (configs/), trained
+# for 500 episodes, the checkpoint repro/report/sweep.py compares at; skip 1 and 10 come from
+# the main grid. Resumable like reproduce.
+SWEEP_SKIPS ?= 2 5
+skip-sweep: $(STAMP)
+	for k in $(SWEEP_SKIPS); do \
+	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
+	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
+	    --num-seeds $(SEEDS) --checkpoints 500 --eval-episodes $(EVAL_EPISODES) \
+	    --jobs $(JOBS) --data $(DATA)/supplementary/skip_sweep/skip$$k || exit 1; \
+	done
 	$(MAKE) figures
 
 figures: $(STAMP)

@@ -25,7 +25,9 @@ def _committed(path: Path) -> bool:
 )
 def test_make_figures_regenerates_the_committed_table(tmp_path):
     make_all(DATA, tmp_path / "figures", tmp_path / "tables")
-    for name in ("table_iv.csv", "claims.md"):
+    names = ["table_iv.csv", "claims.md"]
+    names += [n for n in ("skip_sweep.csv", "skip_sweep.md") if _committed(TABLES / n)]
+    for name in names:
         assert (tmp_path / "tables" / name).read_bytes() == (TABLES / name).read_bytes(), name
 
 
@@ -43,7 +45,12 @@ def test_the_report_quotes_the_committed_tables():
 
 def _committed_manifests() -> list[Path]:
     out = subprocess.run(
-        ["git", "ls-files", "data/runs/*/seed*/manifest.json"],
+        [
+            "git",
+            "ls-files",
+            "data/runs/*/seed*/manifest.json",
+            "data/supplementary/**/manifest.json",
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,

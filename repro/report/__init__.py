@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import stats
+from repro.report import stats, sweep
 from repro.report.claims import claims_markdown, claims_table
 from repro.report.data import Dataset, load
 from repro.report.figures import make_figures
@@ -21,7 +21,8 @@ __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
 def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
-    """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``).
+    """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``),
+    the claims, and the supplementary skip sweep when ``data_dir`` holds one.
 
     Returns the warnings (missing, unfinished or partial runs), which are also printed to
     stderr; whatever data is present is still drawn.
@@ -37,5 +38,15 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     atomic_write_text(tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings))
     claims = claims_table(ds, per_seed)
     atomic_write_text(tables_dir / "claims.md", claims_markdown(claims))
+    if sweep.has_sweep(data_dir):
+        sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds)
+        for w in sweep_warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        warnings += sweep_warnings
+        sweep_table = sweep.sweep_table(sweep_seeds)
+        atomic_write_text(tables_dir / "skip_sweep.csv", sweep.sweep_csv(sweep_table))
+        atomic_write_text(
+            tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
+        )
     make_figures(ds, table, per_seed, Path(figures_dir))
     return warnings
