@@ -19,7 +19,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce skip-sweep figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -47,6 +47,17 @@ skip-sweep: $(STAMP)
 	    --num-seeds $(SEEDS) --checkpoints 500 --eval-episodes $(EVAL_EPISODES) \
 	    --jobs $(JOBS) --data $(DATA)/supplementary/skip_sweep/skip$$k || exit 1; \
 	done
+	$(MAKE) figures
+
+# Supplementary: runs of the main grid trained again with an evaluation every 100 episodes
+# (default: DQN seed 4, whose greedy policy failed at 3000). Training does not depend on the
+# checkpoints, so episodes.csv and eval_500/1000/3000.csv must equal the main grid's (tested).
+CURVE_METHOD ?= dqn
+CURVE_SEEDS  ?= 4
+checkpoint-curve: $(STAMP)
+	$(PY) -m repro reproduce --methods $(CURVE_METHOD) --seeds $(CURVE_SEEDS) \
+	  --checkpoints $(shell seq -s, 100 100 3000) --eval-episodes $(EVAL_EPISODES) \
+	  --jobs $(JOBS) --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
 	$(MAKE) figures
 
 figures: $(STAMP)

@@ -330,3 +330,17 @@ def test_time_to_goal_note_names_seeds_without_a_success(tmp_path, monkeypatch):
     # Rows where every seed succeeded somewhere carry no note.
     gru = next(ln for ln in md.splitlines() if ln.startswith(f"| DQN + GRU | {CHECKPOINTS[0]} |"))
     assert gru.endswith("|  |"), gru
+
+
+def test_dense_checkpoint_runs_get_their_own_tables_and_figures(tmp_path):
+    data = make_data(tmp_path / "data", seeds=(0, 1))
+    make_data(tmp_path / "data" / "supplementary" / "dqn_checkpoints", seeds=(1,))
+    make_data(tmp_path / "data" / "supplementary" / "ignored_dir", seeds=(1,))
+    warnings = make_all(data, tmp_path / "figures", tmp_path / "tables")
+    assert warnings == []
+    sub = Path("supplementary") / "dqn_checkpoints"
+    main = pd.read_csv(tmp_path / "tables" / "table_iv.csv")
+    curve = pd.read_csv(tmp_path / "tables" / sub / "table_iv.csv")
+    assert set(main["seeds"]) == {2} and set(curve["seeds"]) == {1}
+    assert (tmp_path / "figures" / sub / "success_rate.png").stat().st_size > 0
+    assert not (tmp_path / "tables" / "supplementary" / "ignored_dir").exists()

@@ -22,7 +22,8 @@ __all__ = ["Dataset", "load", "make_all", "stats"]
 
 def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``),
-    the claims, and the supplementary skip sweep when ``data_dir`` holds one.
+    the claims, and the supplementary skip sweep and dense-checkpoint runs when ``data_dir``
+    holds them (``supplementary/``).
 
     Returns the warnings (missing, unfinished or partial runs), which are also printed to
     stderr; whatever data is present is still drawn.
@@ -49,4 +50,11 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
     make_figures(ds, table, per_seed, Path(figures_dir))
+    # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
+    # Table IV and figures, one row per checkpoint.
+    for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):
+        if sub.is_dir():
+            out = Path("supplementary") / sub.name
+            sub_warnings = make_all(sub, Path(figures_dir) / out, tables_dir / out)
+            warnings += [f"{out}: {w}" for w in sub_warnings]
     return warnings
