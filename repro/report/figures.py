@@ -202,7 +202,8 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
     ax_t.set_ylabel("time to goal over successful cases (s)")
     for ax, t in ((ax_s, "(a) success rate"), (ax_t, "(b) time to goal")):
         ax.set_xlabel("training episodes")
-        ax.set_xticks(ds.checkpoints)
+        if len(ds.checkpoints) <= 8:  # one tick per checkpoint while the labels fit
+            ax.set_xticks(ds.checkpoints)
         ax.grid(alpha=0.3)
         ax.set_title(t, fontsize=10)
     ax_s.legend(fontsize=7, loc="best")

@@ -181,7 +181,9 @@ def table_iv_markdown(
             notes.append(f"incomplete ({r.seeds}/{n_expected} seeds)")
         at = per_seed[(per_seed["method"] == r.method) & (per_seed["episodes"] == r.episodes)]
         timed = int(np.isfinite(at["time_to_goal_s"].to_numpy(dtype=float)).sum())
-        if timed < r.seeds:
+        if timed == 0 and r.seeds:
+            notes.append("no success: no time to goal")
+        elif timed < r.seeds:
             notes.append(f"time to goal over {timed} of {r.seeds} seeds (others: no success)")
         note = "; ".join(notes)
         sr = _pct(r.success_rate) + _ci(
