@@ -50,10 +50,10 @@ skip-sweep: $(STAMP)
 	$(MAKE) figures
 
 # Supplementary: runs of the main grid trained again with an evaluation every 100 episodes
-# (default: DQN seed 4, whose greedy policy failed at 3000). Training does not depend on the
-# checkpoints, so episodes.csv and eval_500/1000/3000.csv must equal the main grid's (tested).
+# (default: the 5 DQN seeds; seed 4's greedy policy failed at 3000). Training does not depend
+# on the checkpoints, so episodes.csv and eval_500/1000/3000.csv equal the main grid's (tested).
 CURVE_METHOD ?= dqn
-CURVE_SEEDS  ?= 4
+CURVE_SEEDS  ?= 0-4
 checkpoint-curve: $(STAMP)
 	$(PY) -m repro reproduce --methods $(CURVE_METHOD) --seeds $(CURVE_SEEDS) \
 	  --checkpoints $(shell seq -s, 100 100 3000) --eval-episodes $(EVAL_EPISODES) \

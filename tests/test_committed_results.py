@@ -70,18 +70,20 @@ def test_all_committed_runs_are_finished_and_share_one_code_version():
 
 
 CKPTS = (500, 1000, 3000)  # the main grid's checkpoints
-CURVE = DATA / "supplementary" / "dqn_checkpoints" / "runs" / "dqn" / "seed4"
+CURVE = DATA / "supplementary" / "dqn_checkpoints" / "runs" / "dqn"
 
 
-@pytest.mark.skipif(
-    not _committed(CURVE / "manifest.json"), reason="no committed checkpoint-curve run"
-)
-def test_retraining_with_other_checkpoints_reproduces_the_committed_run():
-    # `make checkpoint-curve` trained DQN seed 4 again, alone in its process instead of in a
-    # lockstep group, with an evaluation every 100 episodes: a run is a function of (config,
-    # seed) only, so its log and the shared evaluations are the main grid's, byte for byte.
-    main = DATA / "runs" / "dqn" / "seed4"
+def _committed_curve_runs() -> list[Path]:
+    return sorted(p.parent for p in CURVE.glob("seed*/manifest.json") if _committed(p))
+
+
+@pytest.mark.skipif(not _committed_curve_runs(), reason="no committed checkpoint-curve run")
+def test_retraining_with_other_checkpoints_reproduces_the_committed_runs():
+    # `make checkpoint-curve` trained the DQN seeds again, in other lockstep groups, with an
+    # evaluation every 100 episodes: a run is a function of (config, seed) only, so each log
+    # and the shared evaluations are the main grid's, byte for byte.
     names = ["episodes.csv"] + [f"{kind}_{n}.csv" for kind in ("eval", "paths") for n in CKPTS]
-    for name in names:
-        assert (CURVE / name).read_bytes() == (main / name).read_bytes(), name
-
+    for curve in _committed_curve_runs():
+        main = DATA / "runs" / "dqn" / curve.name
+        for name in names:
+            assert (curve / name).read_bytes() == (main / name).read_bytes(), (curve.name, name)
