@@ -24,7 +24,12 @@ import pandas as pd
 from repro.artifacts import CorruptFileError, read_manifest
 from repro.report import stats
 from repro.report.data import Dataset, load
-from repro.report.tables import BOOTSTRAP_SEED, CSV_FLOAT_FORMAT, per_seed_eval
+from repro.report.tables import (
+    CSV_FLOAT_FORMAT,
+    SEED_SUMMARY_COLUMNS,
+    per_seed_eval,
+    seed_summary,
+)
 
 SWEEP_SUBDIR = Path("supplementary") / "skip_sweep"
 CHECKPOINT = 500  # the first checkpoint of the main grid; `make skip-sweep` trains to it
@@ -35,13 +40,7 @@ COLUMNS = [
     "action_skip",
     "seconds_held",
     "episodes",
-    "seeds",
-    "success_rate",
-    "success_rate_ci_low",
-    "success_rate_ci_high",
-    "time_to_goal_s",
-    "time_to_goal_ci_low",
-    "time_to_goal_ci_high",
+    *SEED_SUMMARY_COLUMNS,
     "time_vs_skip1_t",
     "time_vs_skip1_p_holm",
     "time_vs_skip1_cohens_d",
@@ -123,7 +122,6 @@ def sweep_table(per_seed: pd.DataFrame, checkpoint: int = CHECKPOINT) -> pd.Data
     base = per_seed.loc[per_seed["action_skip"] == 1, "time_to_goal_s"].to_numpy(dtype=float)
     rows = []
     for skip, sel in per_seed.groupby("action_skip", sort=True):
-        sr = sel["success_rate"].to_numpy(dtype=float)
         tt = sel["time_to_goal_s"].to_numpy(dtype=float)
         tt = tt[np.isfinite(tt)]
         t, p = (math.nan, math.nan) if skip == 1 else stats.welch(tt, base)
@@ -132,23 +130,7 @@ def sweep_table(per_seed: pd.DataFrame, checkpoint: int = CHECKPOINT) -> pd.Data
                 "action_skip": int(skip),
                 "seconds_held": round(skip * CONTROL_TIMESTEP_S, 6),
                 "episodes": checkpoint,
-                "seeds": len(sel),
-                "success_rate": float(sr.mean()),
-                **dict(
-                    zip(
-                        ("success_rate_ci_low", "success_rate_ci_high"),
-                        stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
-                        strict=True,
-                    )
-                ),
-                "time_to_goal_s": float(tt.mean()) if tt.size else math.nan,
-                **dict(
-                    zip(
-                        ("time_to_goal_ci_low", "time_to_goal_ci_high"),
-                        stats.bootstrap_ci(tt, seed=BOOTSTRAP_SEED),
-                        strict=True,
-                    )
-                ),
+                **seed_summary(sel),
                 "time_vs_skip1_t": t,
                 "_p": p,
                 "time_vs_skip1_cohens_d": math.nan if skip == 1 else stats.cohens_d(tt, base),

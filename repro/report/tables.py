@@ -21,9 +21,8 @@ PAPER_TABLE_IV = {
     "dqn_gru_skip": {500: (0.48, 13.5), 1000: (0.65, 11.2), 3000: (0.87, 7.3)},
 }
 
-TABLE_IV_COLUMNS = [
-    "method",
-    "episodes",
+# Per-seed evaluation results summarised over seeds (``seed_summary``).
+SEED_SUMMARY_COLUMNS = [
     "seeds",
     "success_rate",
     "success_rate_ci_low",
@@ -31,6 +30,11 @@ TABLE_IV_COLUMNS = [
     "time_to_goal_s",
     "time_to_goal_ci_low",
     "time_to_goal_ci_high",
+]
+TABLE_IV_COLUMNS = [
+    "method",
+    "episodes",
+    *SEED_SUMMARY_COLUMNS,
     "paper_success_rate",
     "paper_time_to_goal_s",
 ]
@@ -73,6 +77,22 @@ def per_seed_eval(ds: Dataset) -> pd.DataFrame:
     )
 
 
+def seed_summary(per_seed: pd.DataFrame) -> dict:
+    """``SEED_SUMMARY_COLUMNS`` of some per-seed rows: means over seeds and 95% percentile-
+    bootstrap CIs over seeds (fixed seed); seeds without a success have no time to goal."""
+    sr = per_seed["success_rate"].to_numpy(dtype=float)
+    tt = per_seed["time_to_goal_s"].to_numpy(dtype=float)
+    tt = tt[np.isfinite(tt)]
+    values = [
+        len(per_seed),
+        float(sr.mean()) if sr.size else math.nan,
+        *stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
+        float(tt.mean()) if tt.size else math.nan,
+        *stats.bootstrap_ci(tt, seed=BOOTSTRAP_SEED),
+    ]
+    return dict(zip(SEED_SUMMARY_COLUMNS, values, strict=True))
+
+
 def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
     """Table IV rows (method x checkpoint, columns ``TABLE_IV_COLUMNS``): means over seeds and
     95% percentile-bootstrap CIs over seeds (``stats.bootstrap_ci``, fixed seed)."""
@@ -82,21 +102,15 @@ def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
     for method in ds.methods:
         for ckpt in ds.checkpoints:
             sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
-            sr = sel["success_rate"].to_numpy(dtype=float)
-            tt = sel["time_to_goal_s"].to_numpy(dtype=float)
-            tt = tt[np.isfinite(tt)]  # seeds without a success have no time
             paper = PAPER_TABLE_IV.get(method, {}).get(ckpt, (math.nan, math.nan))
             rows.append(
-                [
-                    method,
-                    int(ckpt),
-                    len(sel),
-                    float(sr.mean()) if sr.size else math.nan,
-                    *stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
-                    float(tt.mean()) if tt.size else math.nan,
-                    *stats.bootstrap_ci(tt, seed=BOOTSTRAP_SEED),
-                    *paper,
-                ]
+                {
+                    "method": method,
+                    "episodes": int(ckpt),
+                    **seed_summary(sel),
+                    "paper_success_rate": paper[0],
+                    "paper_time_to_goal_s": paper[1],
+                }
             )
     frame = pd.DataFrame(rows, columns=TABLE_IV_COLUMNS)
     return frame.astype({"episodes": int, "seeds": int})
