@@ -14,7 +14,6 @@ report labels it as supplementary.
 from __future__ import annotations
 
 import copy
-import io
 import math
 from pathlib import Path
 
@@ -25,8 +24,11 @@ from repro.artifacts import CorruptFileError, read_manifest
 from repro.report import stats
 from repro.report.data import Dataset, load
 from repro.report.tables import (
-    CSV_FLOAT_FORMAT,
     SEED_SUMMARY_COLUMNS,
+    _ci,
+    _f,
+    _pct,
+    csv_text,
     per_seed_eval,
     seed_summary,
 )
@@ -145,13 +147,7 @@ def sweep_table(per_seed: pd.DataFrame, checkpoint: int = CHECKPOINT) -> pd.Data
 
 
 def sweep_csv(table: pd.DataFrame) -> str:
-    buf = io.StringIO()
-    table.to_csv(buf, index=False, float_format=CSV_FLOAT_FORMAT, na_rep="", lineterminator="\n")
-    return buf.getvalue()
-
-
-def _num(x: float, spec: str) -> str:
-    return "–" if not math.isfinite(x) else format(x, spec)
+    return csv_text(table[COLUMNS])
 
 
 def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
@@ -174,14 +170,15 @@ def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
         "|---:|---:|---:|---|---|---:|---:|---:|---|",
     ]
     for r in table.itertuples(index=False):
-        sr = f"{100 * r.success_rate:.1f}% [{100 * r.success_rate_ci_low:.1f}, "
-        sr += f"{100 * r.success_rate_ci_high:.1f}]"
-        tt = f"{_num(r.time_to_goal_s, '.2f')} [{_num(r.time_to_goal_ci_low, '.2f')}, "
-        tt += f"{_num(r.time_to_goal_ci_high, '.2f')}]"
+        # The same cell formats as Table IV.
+        sr = _pct(r.success_rate) + _ci(
+            100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
+        )
+        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
         lines.append(
             f"| {r.action_skip} | {r.seconds_held:.1f} | {r.seeds} | {sr} | {tt} | "
-            f"{_num(r.time_vs_skip1_t, '.3g')} | {_num(r.time_vs_skip1_p_holm, '.3g')} | "
-            f"{_num(r.time_vs_skip1_cohens_d, '.3g')} | {r.source} |"
+            f"{_f(r.time_vs_skip1_t, '.3g')} | {_f(r.time_vs_skip1_p_holm, '.3g')} | "
+            f"{_f(r.time_vs_skip1_cohens_d, '.3g')} | {r.source} |"
         )
     lines += ["", "Per seed (success rate, time to goal in s):", ""]
     seeds = sorted(per_seed["seed"].unique())
@@ -190,7 +187,7 @@ def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
     for skip, sel in per_seed.groupby("action_skip", sort=True):
         by_seed = {int(r.seed): r for r in sel.itertuples(index=False)}
         cells = [
-            f"{100 * by_seed[s].success_rate:.0f}%, {_num(by_seed[s].time_to_goal_s, '.2f')}"
+            f"{100 * by_seed[s].success_rate:.0f}%, {_f(by_seed[s].time_to_goal_s, '.2f')}"
             if s in by_seed
             else "–"
             for s in seeds

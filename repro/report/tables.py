@@ -116,13 +116,15 @@ def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
     return frame.astype({"episodes": int, "seeds": int})
 
 
-def table_iv_csv(frame: pd.DataFrame) -> str:
+def csv_text(frame: pd.DataFrame) -> str:
     """CSV text with a fixed float format and empty cells for NaN (byte-stable)."""
     buf = io.StringIO()
-    frame[TABLE_IV_COLUMNS].to_csv(
-        buf, index=False, float_format=CSV_FLOAT_FORMAT, na_rep="", lineterminator="\n"
-    )
+    frame.to_csv(buf, index=False, float_format=CSV_FLOAT_FORMAT, na_rep="", lineterminator="\n")
     return buf.getvalue()
+
+
+def table_iv_csv(frame: pd.DataFrame) -> str:
+    return csv_text(frame[TABLE_IV_COLUMNS])
 
 
 def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
