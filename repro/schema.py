@@ -1,0 +1,70 @@
+"""Facts shared by the env, training, evaluation and the report: one place for each.
+
+Imports neither torch nor MuJoCo, so the report (which reads CSV only) and the smoke checks
+use the same names and numbers as the code that writes the files.
+"""
+
+from __future__ import annotations
+
+# -- the task ---------------------------------------------------------------------------------
+CONTROL_TIMESTEP = 0.2
+"""Seconds of simulated time per control step: one 5 Hz LiDAR frame. [ROBOTIS]"""
+ARENA_HALF_WIDTH = 1.85
+"""Free space inside the walls is [-1.85, 1.85]^2 (m). [ROBOTIS stage 1 world]"""
+START_POSE = (0.0, 0.0, 0.0)
+"""Reset pose (x, y, yaw) of every episode, as the original."""
+FIRST_GOAL = (0.6, 0.0)
+"""The first goal of the ROBOTIS respawn sequence (m)."""
+
+# -- the methods ------------------------------------------------------------------------------
+PAPER_METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
+"""The paper's three methods, in the order its tables list them."""
+METHOD_LABELS = {
+    "dqn": "DQN alone",
+    "dqn_gru": "DQN + GRU",
+    "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
+}
+"""How tables and figures name each method; unknown methods are shown by their key."""
+FIGURE_PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
+"""Fig. 6 / Fig. 7 panels (a), (b), (c), as in the paper."""
+
+
+def method_sort_key(method: str) -> tuple[int, str]:
+    """Paper methods first, in the paper's order; others after, alphabetically."""
+    if method in PAPER_METHODS:
+        return (PAPER_METHODS.index(method), "")
+    return (len(PAPER_METHODS), method)
+
+
+def method_label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+# -- the files of a run -----------------------------------------------------------------------
+EPISODE_COLUMNS = (
+    "episode",
+    "env_steps",
+    "sim_time_s",
+    "total_reward",
+    "mean_max_q",
+    "goals_reached",
+    "collided",
+    "epsilon",
+    "mean_loss",
+)
+"""``episodes.csv``: one row per training episode (Fig. 6 and Fig. 7 data)."""
+TIMING_COLUMNS = ("episode", "wall_s")
+"""``timing.csv``: cumulative wall-clock seconds (kept apart: not deterministic)."""
+EVAL_COLUMNS = (
+    "case",
+    "goal_x",
+    "goal_y",
+    "goal_distance_m",
+    "success",
+    "collided",
+    "time_to_goal_s",
+    "steps",
+)
+"""``eval_<n>.csv``: one row per evaluation case (Table IV)."""
+PATH_COLUMNS = ("case", "step", "x", "y")
+"""``paths_<n>.csv``: the true robot position at every step of every evaluation case."""
