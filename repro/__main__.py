@@ -11,7 +11,10 @@ import json
 import sys
 from pathlib import Path
 
-from repro.config import METHODS, ConfigError, make_run_config
+from repro.config import METHODS, ConfigError, RunConfig, field_docs, make_run_config
+
+RUN_DEFAULTS = RunConfig()
+RUN_DOCS = field_docs(RunConfig)
 
 
 class UsageError(Exception):
@@ -96,23 +99,31 @@ def existing_file(text: str) -> Path:
     return path
 
 
+def read_config_file(path: str | None) -> dict:
+    """The JSON object of run-config overrides in ``path`` ({} without a file)."""
+    if not path:
+        return {}
+    try:
+        options = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise UsageError(f"cannot read config file {path!r}: {e}") from None
+    if not isinstance(options, dict):
+        raise UsageError(f"config file {path!r} must hold a JSON object")
+    return options
+
+
 def _run_options(args) -> dict:
-    """Run-config overrides from --config FILE and the command-line flags."""
-    options: dict = {}
-    if getattr(args, "config", None):
-        try:
-            options = json.loads(Path(args.config).read_text())
-        except (OSError, ValueError) as e:
-            raise UsageError(f"cannot read config file {args.config!r}: {e}") from None
-        if not isinstance(options, dict):
-            raise UsageError(f"config file {args.config!r} must hold a JSON object")
-    checkpoints = args.checkpoints
-    episodes = args.episodes if args.episodes is not None else max(checkpoints)
-    options.update(
-        episodes=episodes, checkpoints=tuple(checkpoints), eval_episodes=args.eval_episodes
-    )
-    if getattr(args, "snapshot_every", None):
-        options["snapshot_every"] = args.snapshot_every
+    """Run-config overrides: RunConfig's defaults < --config FILE < the command-line flags.
+
+    Without --episodes, training runs to the last checkpoint.
+    """
+    options = read_config_file(getattr(args, "config", None))
+    for name in ("checkpoints", "eval_episodes", "snapshot_every", "episodes"):
+        value = getattr(args, name, None)
+        if value is not None:
+            options[name] = tuple(value) if name == "checkpoints" else value
+    if "episodes" not in options:
+        options["episodes"] = max(options.get("checkpoints", RUN_DEFAULTS.checkpoints))
     return options
 
 
@@ -120,26 +131,22 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--episodes",
         type=positive_int,
-        default=None,
-        help="training episodes (default: the last checkpoint)",
+        help=f"{RUN_DOCS['episodes']} (default: the last checkpoint)",
     )
     p.add_argument(
         "--checkpoints",
         type=parse_positive_list,
-        default=[500, 1000, 3000],
-        help="episodes at which to save and evaluate (default 500,1000,3000)",
+        help=f"{RUN_DOCS['checkpoints']} (default {','.join(map(str, RUN_DEFAULTS.checkpoints))})",
     )
     p.add_argument(
         "--eval-episodes",
         type=positive_int,
-        default=100,
-        help="fixed evaluation cases per checkpoint (default 100)",
+        help=f"{RUN_DOCS['eval_episodes']} (default {RUN_DEFAULTS.eval_episodes})",
     )
     p.add_argument(
         "--snapshot-every",
         type=positive_int,
-        default=None,
-        help="episodes between resume snapshots (default 100)",
+        help=f"{RUN_DOCS['snapshot_every']} (default {RUN_DEFAULTS.snapshot_every})",
     )
     p.add_argument(
         "--config",
@@ -166,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output CSV (default <run>/evaluations/eval_<ckpt>_<n>.csv)")
     p.add_argument("--device", default="cpu")
 
-    p = sub.add_parser("reproduce", help="the whole grid: methods x seeds, then figures")
+    p = sub.add_parser("reproduce", help="the whole grid: methods x seeds (resumable)")
     p.add_argument("--methods", type=parse_methods, default=list(METHODS))
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
@@ -198,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
+    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes (default 2)")
     return parser
 
 
@@ -233,8 +241,8 @@ def cmd_evaluate(args) -> int:
     import torch
 
     from repro import artifacts
-    from repro.evaluate import evaluate, make_cases, summarize
-    from repro.train import load_checkpoint
+    from repro.evaluate import evaluate_model, make_cases, summarize
+    from repro.runs import load_checkpoint
 
     torch.set_num_threads(1)
     path = args.run / f"checkpoint_{args.checkpoint}.pt"
@@ -243,7 +251,7 @@ def cmd_evaluate(args) -> int:
         raise UsageError(f"no checkpoint {path}; available: {', '.join(available) or 'none'}")
     config, net, meta = load_checkpoint(path, device=args.device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
-    ((results, _paths),) = evaluate(net, config.agent, config.task, cases, config.eval_seed)
+    results, _paths = evaluate_model(net, config, cases)
     out = (
         Path(args.out)
         if args.out
@@ -265,22 +273,14 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from repro import artifacts
-    from repro.grid import run_grid
+    from repro.grid import run_grid, write_spec
 
     options = _run_options(args)
     configs = [make_run_config(m, **options) for m in args.methods]
     if args.seeds is None:
         args.seeds = list(range(args.num_seeds or 5))
     data = Path(args.data)
-    grid = {
-        "methods": args.methods,
-        "seeds": args.seeds,
-        "episodes": options["episodes"],
-        "checkpoints": list(options["checkpoints"]),
-        "eval_episodes": options["eval_episodes"],
-    }
-    artifacts.atomic_write_json(data / "grid.json", grid)
+    write_spec(data, configs, args.seeds)
     failures = run_grid(
         configs,
         args.seeds,
@@ -316,7 +316,7 @@ def cmd_figures(args) -> int:
 def cmd_smoke(args) -> int:
     from repro.smoke import run_smoke
 
-    return run_smoke(args.dir)
+    return run_smoke(args.dir, jobs=args.jobs)
 
 
 COMMANDS = {

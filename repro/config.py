@@ -10,7 +10,10 @@ action_skip): see ``METHODS``.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
 import json
 from dataclasses import dataclass, field
 
@@ -213,6 +216,22 @@ def make_run_config(method: str, **overrides) -> RunConfig:
     unknown = set(overrides) - known
     _check(not unknown, f"unknown run option(s) {sorted(unknown)}; allowed: {sorted(known)}")
     return RunConfig(method=method, agent=agent, task=task, **overrides)
+
+
+@functools.cache
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a config dataclass (the CLI's help texts)."""
+    tree = ast.parse(inspect.getsource(cls))
+    docs, body = {}, tree.body[0].body
+    for node, after in zip(body, body[1:], strict=False):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
 
 
 def _replace(obj, changes: dict, what: str):

@@ -6,7 +6,8 @@
   original's first goal (0.6, 0)) from ``RunConfig.eval_seed``, a seed disjoint from
   training seeds. Every method and seed sees the same cases.
 - Policy: greedy (epsilon 0) with the method's own skip rule: a new argmax action when
-  t mod action_skip == 0, else the previous action; dropout off.
+  t mod action_skip == 0, else the previous action; dropout off (``GreedyPolicy``). Any
+  other ``Policy`` (e.g. the ``HeadingRule`` reference) is evaluated the same way.
 - An episode ends at the first goal (success), a collision, or the time limit (50 s).
 - Success rate = successes / cases; time to goal = mean simulated time of the successful
   cases (steps x 0.2 s).
@@ -18,99 +19,73 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-import torch
 
 from repro import env as nav
+from repro import schema
 from repro.agents.networks import StackedQNetwork
-from repro.agents.replay import ReplayMemory
-from repro.config import AgentConfig, TaskConfig
-
-EVAL_COLUMNS = [
-    "case",
-    "goal_x",
-    "goal_y",
-    "goal_distance_m",
-    "success",
-    "collided",
-    "time_to_goal_s",
-    "steps",
-]
-PATH_COLUMNS = ["case", "step", "x", "y"]
-START_POSE = (0.0, 0.0, 0.0)
-FIRST_GOAL = (0.6, 0.0)
+from repro.agents.policy import GreedyPolicy, Policy
+from repro.config import RunConfig, TaskConfig
 
 
 def make_cases(task: TaskConfig, n: int, seed: int) -> np.ndarray:
     """(n, 2) goals: consecutive draws of the stage's goal sampler from ``seed``."""
     random_state = np.random.RandomState(seed)
-    goals, previous = [], FIRST_GOAL
+    goals, previous = [], schema.FIRST_GOAL
     for _ in range(n):
         previous = tuple(float(v) for v in nav.sample_goal(random_state, previous, task.stage))
         goals.append(previous)
     return np.asarray(goals, dtype=np.float64)
 
 
-@torch.no_grad()
 def evaluate(
-    net: StackedQNetwork, agent: AgentConfig, task: TaskConfig, cases: np.ndarray, seed: int
-) -> list[tuple[pd.DataFrame, pd.DataFrame]]:
-    """Run every case with each of ``net``'s models; per model (results, paths) frames."""
-    n_models = net.num_models
-    device = next(net.parameters()).device
-    envs = [
-        nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
-        for _ in range(n_models)
-    ]
-    max_steps = int(round(task.time_limit / nav.CONTROL_TIMESTEP))
-    results = [[] for _ in range(n_models)]
-    paths = [[] for _ in range(n_models)]
+    policy: Policy, task: TaskConfig, cases: np.ndarray, seed: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Run every case with ``policy``: (results, paths) frames (EVAL_COLUMNS, PATH_COLUMNS)."""
+    env = nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
+    results, paths = [], []
     for case, goal in enumerate(cases):
-        windows = [ReplayMemory(max_steps + 2, nav.OBS_DIM, agent.history) for _ in range(n_models)]
-        steps = np.zeros(n_models, dtype=np.int64)
-        prev = np.zeros(n_models, dtype=np.int64)
-        outcome = [None] * n_models
-        for k, env in enumerate(envs):
-            ts = nav.reset_to(env, start=START_POSE, goal=tuple(goal))
-            windows[k].start_episode(nav.flatten_observation(ts.observation))
+        ts = nav.reset_to(env, start=schema.START_POSE, goal=tuple(goal))
+        action = policy.reset(nav.flatten_observation(ts.observation))
+        steps = 0
+        x, y = env.physics.robot_position()
+        paths.append((case, 0, float(x), float(y)))
+        while True:
+            ts = env.step(action)
+            steps += 1
             x, y = env.physics.robot_position()
-            paths[k].append((case, 0, float(x), float(y)))
-        while any(o is None for o in outcome):
-            batch = np.stack([w.latest_window() for w in windows])[:, None]
-            greedy = net(torch.from_numpy(batch).to(device))[:, 0].argmax(dim=1).cpu().numpy()
-            for k, env in enumerate(envs):
-                if outcome[k] is not None:
-                    continue
-                a = greedy[k] if steps[k] % agent.action_skip == 0 else prev[k]
-                ts = env.step(int(a))
-                prev[k] = a
-                steps[k] += 1
-                windows[k].add(int(a), 0.0, False, nav.flatten_observation(ts.observation))
-                x, y = env.physics.robot_position()
-                paths[k].append((case, int(steps[k]), float(x), float(y)))
-                if env.task.goals_reached > 0:
-                    outcome[k] = "success"
-                elif ts.last():
-                    outcome[k] = "collision" if env.task.collided else "timeout"
-        dist = float(np.hypot(*goal))
-        for k in range(n_models):
-            ok = outcome[k] == "success"
-            t = steps[k] * nav.CONTROL_TIMESTEP if ok else np.nan
-            results[k].append(
-                (
-                    case,
-                    goal[0],
-                    goal[1],
-                    dist,
-                    int(ok),
-                    int(outcome[k] == "collision"),
-                    t,
-                    int(steps[k]),
-                )
+            paths.append((case, steps, float(x), float(y)))
+            if env.task.goals_reached > 0:
+                outcome = "success"
+                break
+            if ts.last():
+                outcome = "collision" if env.task.collided else "timeout"
+                break
+            action = policy(nav.flatten_observation(ts.observation))
+        ok = outcome == "success"
+        results.append(
+            (
+                case,
+                goal[0],
+                goal[1],
+                float(np.hypot(*goal)),
+                int(ok),
+                int(outcome == "collision"),
+                steps * schema.CONTROL_TIMESTEP if ok else np.nan,
+                steps,
             )
-    return [
-        (pd.DataFrame(r, columns=EVAL_COLUMNS), pd.DataFrame(p, columns=PATH_COLUMNS))
-        for r, p in zip(results, paths, strict=True)
-    ]
+        )
+    return (
+        pd.DataFrame(results, columns=list(schema.EVAL_COLUMNS)),
+        pd.DataFrame(paths, columns=list(schema.PATH_COLUMNS)),
+    )
+
+
+def evaluate_model(
+    net: StackedQNetwork, config: RunConfig, cases: np.ndarray
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The Table IV evaluation of a one-model network trained with ``config``."""
+    policy = GreedyPolicy(net, config.agent.history, config.agent.action_skip)
+    return evaluate(policy, config.task, cases, config.eval_seed)
 
 
 def summarize(results: pd.DataFrame) -> dict:

@@ -20,8 +20,10 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from repro import artifacts
 from repro.config import RunConfig
-from repro.train import is_finished, run_dir, train
+from repro.runs import is_finished, run_dir
+from repro.train import train
 
 # Milliseconds per env step of a lockstep group of S seeds, env included, measured on the
 # 2-core reference machine (make bench): FIXED[network] + PER_SEED[network] * S.
@@ -87,6 +89,20 @@ def plan(
     return sorted(best[1], key=Job.cost, reverse=True)
 
 
+def write_spec(data: Path, configs: list[RunConfig], seeds: list[int]) -> None:
+    """``<data>/grid.json``: the runs the report expects to find under ``<data>/runs``."""
+    artifacts.atomic_write_json(
+        Path(data) / "grid.json",
+        {
+            "methods": [c.method for c in configs],
+            "seeds": list(seeds),
+            "episodes": configs[0].episodes,
+            "checkpoints": list(configs[0].checkpoints),
+            "eval_episodes": configs[0].eval_episodes,
+        },
+    )
+
+
 def _worker(job: Job, out: str, device: str, messages) -> None:
     import torch
 
@@ -149,6 +165,7 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
     )
     runs_total = sum(len(j.seeds) for j in work)
     runs_done = 0
+    length = {j.config.method: j.config.episodes for j in work}  # each run's own length
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
         futures = [pool.submit(_run_job, j, str(out), device, messages) for j in work]
         pending = set(futures)
@@ -157,7 +174,7 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
                 while True:
                     kind, method, seed, episode = messages.get(timeout=0.5)
                     bar.update(1)
-                    if episode == work[0].config.episodes:
+                    if episode == length[method]:
                         runs_done += 1
                     bar.set_postfix_str(f"runs done {runs_done}/{runs_total}", refresh=False)
             except queue.Empty:

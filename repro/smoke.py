@@ -1,6 +1,6 @@
 """``make smoke``: the whole pipeline, reduced, into a temporary directory, then checks.
 
-3 methods x 2 seeds x 30 episodes, checkpoints 10,20,30, 10 evaluation cases, 2 jobs;
+Every method x 2 seeds x 30 episodes, checkpoints 10,20,30, 10 evaluation cases, 2 jobs;
 then the figures and tables, and a check of every expected file and of the table schema.
 """
 
@@ -13,11 +13,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from repro.config import METHODS
+from repro import schema
+from repro.config import METHODS, make_run_config
 from repro.report.tables import TABLE_IV_COLUMNS
 
-SMOKE = {"seeds": "0-1", "checkpoints": "10,20,30", "eval_episodes": "10", "jobs": "2"}
-TABLE_COLUMNS = TABLE_IV_COLUMNS
+SEEDS = [0, 1]
+CHECKPOINTS = (10, 20, 30)
+EVAL_EPISODES = 10
 FIGURES = [
     "fig6_total_reward.png",
     "fig6_total_reward.pdf",
@@ -31,7 +33,6 @@ FIGURES = [
 def check_outputs(root: Path, methods, seeds, checkpoints, eval_episodes) -> list[str]:
     """Problems found in a pipeline's outputs (empty list = all good)."""
     from repro.artifacts import verify_run
-    from repro.train import EPISODE_COLUMNS
 
     problems = []
     for m in methods:
@@ -43,7 +44,7 @@ def check_outputs(root: Path, methods, seeds, checkpoints, eval_episodes) -> lis
                 problems.append(str(e))
                 continue
             ep = pd.read_csv(d / "episodes.csv")
-            if list(ep.columns) != EPISODE_COLUMNS or len(ep) != max(checkpoints):
+            if list(ep.columns) != list(schema.EPISODE_COLUMNS) or len(ep) != max(checkpoints):
                 problems.append(f"{d}/episodes.csv: bad columns or {len(ep)} rows")
             for c in checkpoints:
                 ev = pd.read_csv(d / f"eval_{c}.csv")
@@ -58,8 +59,8 @@ def check_outputs(root: Path, methods, seeds, checkpoints, eval_episodes) -> lis
         problems.append(f"missing {table}")
     else:
         t = pd.read_csv(table)
-        if list(t.columns) != TABLE_COLUMNS:
-            problems.append(f"{table}: columns {list(t.columns)} != {TABLE_COLUMNS}")
+        if list(t.columns) != TABLE_IV_COLUMNS:
+            problems.append(f"{table}: columns {list(t.columns)} != {TABLE_IV_COLUMNS}")
         if len(t) != len(methods) * len(checkpoints):
             problems.append(f"{table}: {len(t)} rows, expected {len(methods) * len(checkpoints)}")
         if not t["success_rate"].between(0, 1).all():
@@ -69,52 +70,35 @@ def check_outputs(root: Path, methods, seeds, checkpoints, eval_episodes) -> lis
     return problems
 
 
-def run_smoke(keep_dir: str | None = None) -> int:
-    from repro.__main__ import main
+def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
+    from repro.grid import run_grid, write_spec
+    from repro.report import make_all
 
+    methods = list(METHODS)
+    configs = [
+        make_run_config(
+            m,
+            episodes=CHECKPOINTS[-1],
+            checkpoints=CHECKPOINTS,
+            eval_episodes=EVAL_EPISODES,
+            snapshot_every=10,
+        )
+        for m in methods
+    ]
     with tempfile.TemporaryDirectory(prefix="repro-smoke-") as tmp:
         root = Path(keep_dir) if keep_dir else Path(tmp)
-        data = root / "data"
         start = time.perf_counter()
-        rc = main(
-            [
-                "reproduce",
-                "--methods",
-                ",".join(METHODS),
-                "--seeds",
-                SMOKE["seeds"],
-                "--checkpoints",
-                SMOKE["checkpoints"],
-                "--eval-episodes",
-                SMOKE["eval_episodes"],
-                "--jobs",
-                SMOKE["jobs"],
-                "--data",
-                str(data),
-                "--snapshot-every",
-                "10",
-                "--no-progress",
-            ]
-        )
-        if rc != 0:
-            print("smoke: training failed", file=sys.stderr)
+        write_spec(root / "data", configs, SEEDS)
+        failures = run_grid(configs, SEEDS, root / "data" / "runs", jobs=jobs, progress=False)
+        if failures:
+            print("smoke: training failed:\n  " + "\n  ".join(failures), file=sys.stderr)
             return 1
-        main(
-            [
-                "figures",
-                "--data",
-                str(data),
-                "--figures",
-                str(root / "figures"),
-                "--tables",
-                str(root / "paper_tables"),
-            ]
-        )
-        problems = check_outputs(root, list(METHODS), [0, 1], [10, 20, 30], 10)
+        make_all(root / "data", root / "figures", root / "paper_tables")
+        problems = check_outputs(root, methods, SEEDS, CHECKPOINTS, EVAL_EPISODES)
         elapsed = time.perf_counter() - start
         for p in problems:
             print(f"smoke: {p}", file=sys.stderr)
-        n = len(METHODS) * 2
+        n = len(methods) * len(SEEDS)
         print(
             f"smoke: {n} runs, {0 if problems else n} checked OK, "
             f"{len(problems)} problem(s), {elapsed:.0f} s"

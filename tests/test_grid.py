@@ -8,7 +8,8 @@ import pytest
 from repro.artifacts import verify_run
 from repro.config import make_run_config
 from repro.grid import Job, _schedule, plan, run_grid
-from repro.train import run_dir, train
+from repro.runs import run_dir
+from repro.train import train
 
 
 def configs(**kw):

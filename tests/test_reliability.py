@@ -15,7 +15,8 @@ import torch
 from repro import artifacts
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.config import make_run_config
-from repro.train import load_checkpoint, run_dir, train
+from repro.runs import load_checkpoint, run_dir
+from repro.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = [

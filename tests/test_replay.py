@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from repro.agents.policy import History
 from repro.agents.replay import ReplayMemory
 
 
@@ -23,18 +24,36 @@ def fill(mem, episode_lengths, terminal_last=True):
             )
 
 
-def test_window_is_padded_with_the_episode_first_observation():
-    mem = ReplayMemory(100, 3, history=4)
-    fill(mem, [5])
-    mem.start_episode(obs(1, 0))
-    w = mem.latest_window()
+def test_history_is_padded_with_the_episode_first_observation():
+    h = History(4, 3)
+    h.reset(obs(0, 0))
+    h.push(obs(0, 1))
+    h.reset(obs(1, 0))
+    w = h.window
     assert w.shape == (4, 3)
     # A new episode: all four slots are its first observation, nothing from episode 0.
     assert (w[:, 0] == 1).all() and (w[:, 1] == 0).all()
-    mem.add(0, 0.0, False, obs(1, 1))
-    mem.add(0, 0.0, False, obs(1, 2))
-    w = mem.latest_window()
-    assert w[:, 1].tolist() == [0, 0, 1, 2] and (w[:, 0] == 1).all()
+    h.push(obs(1, 1))
+    h.push(obs(1, 2))
+    assert h.window[:, 1].tolist() == [0, 0, 1, 2] and (h.window[:, 0] == 1).all()
+
+
+def test_the_acting_window_equals_the_replayed_window_of_the_same_step():
+    # The agent acts on History and learns on the replay's rebuilt windows: they must agree.
+    mem = ReplayMemory(1000, 3, history=4)
+    h = History(4, 3)
+    windows = {}
+    for e, n in enumerate([2, 6, 1, 5]):
+        mem.start_episode(obs(e, 0))
+        h.reset(obs(e, 0))
+        for t in range(n):
+            windows[(e, t)] = h.window.copy()
+            mem.add(0, float(t), False, obs(e, t + 1))
+            h.push(obs(e, t + 1))
+    batch = mem.sample(400, np.random.default_rng(3))
+    for w in batch.obs:
+        e, t = int(w[-1, 0]), int(w[-1, 1])
+        assert np.array_equal(w, windows[(e, t)])
 
 
 def test_sampled_windows_never_cross_an_episode_start():

@@ -304,17 +304,6 @@ def test_smoothing_and_band():
     assert mean[2] == 2.5 and math.isnan(lo[2])
 
 
-def test_report_schemas_match_what_training_writes():
-    # The report restates the schemas so that it never imports torch/MuJoCo.
-    from repro.evaluate import EVAL_COLUMNS, PATH_COLUMNS
-    from repro.report import data
-    from repro.train import EPISODE_COLUMNS
-
-    assert list(data.EPISODE_COLUMNS) == EPISODE_COLUMNS
-    assert list(data.EVAL_COLUMNS) == EVAL_COLUMNS
-    assert list(data.PATH_COLUMNS) == PATH_COLUMNS
-
-
 def test_time_to_goal_note_names_seeds_without_a_success(tmp_path, monkeypatch):
     # dqn at the first checkpoint: successes = round(20 * 0.05) - seed % 3 -> seed 0: 1 case,
     # seeds 1 and 2: none, so its time to goal is seed 0's alone.

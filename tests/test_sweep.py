@@ -14,7 +14,7 @@ from test_report import write_run
 from repro.artifacts import CorruptFileError, write_manifest
 from repro.config import make_run_config
 from repro.report import load, make_all
-from repro.report.sweep import CONTROL_TIMESTEP_S, sweep_per_seed, sweep_table
+from repro.report.sweep import sweep_per_seed, sweep_table
 
 CKPT = 500
 SEEDS = (0, 1, 2)
@@ -117,9 +117,3 @@ def test_make_all_writes_the_sweep_only_when_there_is_one(data, tmp_path):
     shutil.rmtree(data / "supplementary")
     make_all(data, tmp_path / "f3", tmp_path / "t3")
     assert not (tmp_path / "t3" / "skip_sweep.md").exists()
-
-
-def test_control_timestep_matches_the_env():
-    from repro.env.navigation import CONTROL_TIMESTEP
-
-    assert CONTROL_TIMESTEP_S == CONTROL_TIMESTEP

@@ -10,8 +10,10 @@ import torch
 from repro import env as nav
 from repro.artifacts import verify_run
 from repro.config import METHODS, make_run_config
-from repro.evaluate import EVAL_COLUMNS, evaluate, make_cases
-from repro.train import EPISODE_COLUMNS, load_checkpoint, run_dir, train
+from repro.evaluate import evaluate_model, make_cases
+from repro.runs import load_checkpoint, make_network, run_dir
+from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS
+from repro.train import train
 
 torch.set_num_threads(1)
 
@@ -35,7 +37,7 @@ def test_each_method_trains_and_writes_every_file(tmp_path, method):
     manifest = verify_run(d)
     assert manifest["status"] == "finished" and manifest["episodes"] == 6
     ep = pd.read_csv(d / "episodes.csv")
-    assert list(ep.columns) == EPISODE_COLUMNS and ep["episode"].tolist() == list(range(1, 7))
+    assert list(ep.columns) == list(EPISODE_COLUMNS) and ep["episode"].tolist() == list(range(1, 7))
     assert (ep["env_steps"].diff().dropna() > 0).all()
     assert np.allclose(ep["sim_time_s"], ep["env_steps"].diff().fillna(ep["env_steps"]) * 0.2)
     assert (ep["sim_time_s"] <= 50.0 + 1e-9).all()
@@ -44,7 +46,7 @@ def test_each_method_trains_and_writes_every_file(tmp_path, method):
     assert ep["mean_loss"].notna().any()  # updates happened once 64 transitions were stored
     for c in (3, 6):
         ev = pd.read_csv(d / f"eval_{c}.csv")
-        assert list(ev.columns) == EVAL_COLUMNS and len(ev) == 4
+        assert list(ev.columns) == list(EVAL_COLUMNS) and len(ev) == 4
         assert (d / f"checkpoint_{c}.pt").exists() and (d / f"paths_{c}.csv").exists()
     assert not (d / "snapshot").exists()  # removed once finished
 
@@ -82,7 +84,7 @@ def test_checkpoint_round_trip_reproduces_the_recorded_evaluation(tmp_path):
     assert config == cfg and meta["seed"] == 0 and meta["episode"] == 4
     assert json.loads(meta["versions"])["torch"] == torch.__version__
     cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
-    ((results, _),) = evaluate(net, config.agent, config.task, cases, config.eval_seed)
+    results, _ = evaluate_model(net, config, cases)
     recorded = pd.read_csv(d / "eval_4.csv")
     pd.testing.assert_frame_equal(results.reset_index(drop=True), recorded, check_dtype=False)
 
@@ -100,13 +102,13 @@ def test_evaluation_cases_are_fixed_and_disjoint_from_training_goals():
 def test_greedy_evaluation_respects_the_physical_speed_bound(tmp_path):
     # A hand-made policy that always drives straight; goals straight ahead are reached.
     cfg = small("dqn")
-    net = __import__("repro.train", fromlist=["make_network"]).make_network(cfg, 1)
+    net = make_network(cfg, 1)
     with torch.no_grad():
         for p in net.parameters():
             p.zero_()
         net.b3[0, 0, 2] = 1.0  # action 2 = straight ahead
     cases = np.array([[0.6, 0.0], [1.2, 0.0], [0.0, 1.0]])
-    ((res, paths),) = evaluate(net, cfg.agent, cfg.task, cases, cfg.eval_seed)
+    res, paths = evaluate_model(net, cfg, cases)
     assert res["success"].tolist() == [1, 1, 0]
     ok = res["success"] == 1
     bound = (res["goal_distance_m"] - 0.20) / nav.LINEAR_VELOCITY

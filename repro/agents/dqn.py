@@ -6,10 +6,11 @@ The paper's pseudo-code, line by line, for S seeds trained in lockstep (S = 1 is
     2  Q with random weights                  -> ``self.online`` (+ ``self.target``)
     3  for episode = 1, M                     -> repro.train (the loop)
     4    s_1 = {x_1}, phi_1 = phi(s_1)        -> ``begin_episode``: the window of the last H
-                                                 observations, padded at the episode start
+                                                 observations (``History``), padded at the
+                                                 episode start
     5    for t = 1, T
-    6-8    a_t = random w.p. epsilon, else     -> ``act``
-             a_{t-1} if t mod skip != 0,
+    6-8    a_t = random w.p. epsilon, else     -> ``act`` (lines 7-8: ``skip_or_decide``,
+             a_{t-1} if t mod skip != 0,           the rule evaluation uses too)
              argmax_a Q(phi_t, a) otherwise
     9-11   execute, observe r_t, store        -> ``observe``
     12-14  sample a minibatch, y_j, one        -> ``learn``
@@ -32,6 +33,7 @@ import torch
 
 from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
+from repro.agents.policy import History, skip_or_decide
 from repro.agents.replay import ReplayMemory
 from repro.config import AgentConfig
 
@@ -86,6 +88,7 @@ class DQNAgent:
         self.replays = [
             ReplayMemory(config.replay_capacity, obs_dim, config.history) for _ in range(s)
         ]
+        self.histories = [History(config.history, obs_dim) for _ in range(s)]
         self.epsilon = np.full(s, config.epsilon_start)
         self.t = np.zeros(s, dtype=np.int64)  # step within the episode (0 = first)
         self.prev_action = np.zeros(s, dtype=np.int64)
@@ -96,12 +99,13 @@ class DQNAgent:
     # -- acting (Algorithm 1, lines 4 and 6-8) ------------------------------------------------
     def begin_episode(self, k: int, obs: np.ndarray) -> None:
         self.replays[k].start_episode(obs)
+        self.histories[k].reset(obs)
         self.t[k] = 0
 
     @torch.no_grad()
     def q_values(self) -> np.ndarray:
         """Online Q-values (S, A) of every seed's current window (dropout off)."""
-        windows = np.stack([r.latest_window() for r in self.replays])[:, None]
+        windows = np.stack([h.window for h in self.histories])[:, None]
         q = self.online(torch.from_numpy(windows).to(self.device))[:, 0]
         q = q.cpu().numpy()
         bad = ~np.isfinite(q).all(axis=1)
@@ -115,13 +119,14 @@ class DQNAgent:
         """Actions (S,) by the epsilon / skip rule, and max_a Q (S,) for the logs."""
         q = self.q_values()
         actions = np.empty(len(self.seeds), dtype=np.int64)
+        skip = self.config.action_skip
         for k, rng in enumerate(self.rngs):
             if rng.random() < self.epsilon[k]:
                 actions[k] = rng.integers(self.num_actions)
-            elif self.t[k] % self.config.action_skip != 0:
-                actions[k] = self.prev_action[k]  # action skipping: keep a_{t-1}
             else:
-                actions[k] = int(np.argmax(q[k]))
+                actions[k] = skip_or_decide(
+                    self.t[k], self.prev_action[k], skip, lambda k=k: np.argmax(q[k])
+                )
         return actions, q.max(axis=1)
 
     # -- storing (lines 9-11) -----------------------------------------------------------------
@@ -129,6 +134,7 @@ class DQNAgent:
         self, k: int, action: int, reward: float, terminal: bool, next_obs: np.ndarray
     ) -> None:
         self.replays[k].add(action, reward, terminal, next_obs)
+        self.histories[k].push(next_obs)
         self.prev_action[k] = action
         self.t[k] += 1
         self.env_steps[k] += 1
@@ -160,9 +166,9 @@ class DQNAgent:
         reward = np.zeros((s, b), dtype=np.float32)
         terminal = np.zeros((s, b), dtype=np.float32)
         for k in np.flatnonzero(ready):
-            obs[k], action[k], reward[k], terminal[k], next_obs[k] = self.replays[k].sample(
-                b, self.rngs[k]
-            )
+            batch = self.replays[k].sample(b, self.rngs[k])
+            obs[k], action[k], reward[k] = batch.obs, batch.action, batch.reward
+            terminal[k], next_obs[k] = batch.terminal, batch.next_obs
         dev = self.device
         obs_t, next_t = torch.from_numpy(obs).to(dev), torch.from_numpy(next_obs).to(dev)
         masks = self._dropout_masks(b, ready)
@@ -209,15 +215,15 @@ class DQNAgent:
         return (keep.to(torch.float32) / (1.0 - p)).to(self.device)
 
     # -- seeds leaving the batch, snapshots ---------------------------------------------------
-    def keep(self, indices: list[int]) -> None:
-        """Keep only the seeds at ``indices`` (the others finished)."""
-        self.online.keep(indices)
-        self.target.keep(indices)
-        self.target.requires_grad_(False)
+    def drop(self, leaving: list[int]) -> None:
+        """The seeds at batch indices ``leaving`` (finished or failed) leave the batch."""
+        indices = [k for k in range(len(self.seeds)) if k not in set(leaving)]
+        self.online = self.online.select(indices)
+        self.target = self.target.select(indices)
         old = self.optimizer
         self.optimizer = StackedRMSprop(self.online.parameters(), old.lr, old.rho, old.eps)
         self.optimizer.square_avg = [v[indices].clone() for v in old.square_avg]
-        for name in ("seeds", "rngs", "torch_gens", "replays"):
+        for name in ("seeds", "rngs", "torch_gens", "replays", "histories"):
             setattr(self, name, [getattr(self, name)[i] for i in indices])
         for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):
             setattr(self, name, getattr(self, name)[indices])

@@ -15,6 +15,7 @@ draws from its own torch.Generator.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -164,7 +165,12 @@ class StackedQNetwork(nn.Module):
             p[k] = state[name]
 
     @torch.no_grad()
-    def keep(self, models: list[int]) -> None:
-        """Drop every model not in ``models`` (seeds that finished leave the batch)."""
-        for name, p in list(self.named_parameters()):
-            setattr(self, name, nn.Parameter(p.detach()[models].clone()))
+    def select(self, models: list[int]) -> StackedQNetwork:
+        """A new network of only the models at ``models`` (a copy; ``self`` is unchanged).
+
+        ``select([k])`` is seed k's network on its own, e.g. for its evaluation.
+        """
+        new = copy.deepcopy(self)
+        for name, p in self.named_parameters():
+            setattr(new, name, nn.Parameter(p.detach()[models].clone(), p.requires_grad))
+        return new

@@ -13,7 +13,19 @@ while it, its whole window and its successor are still in the ring.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+
+
+class Batch(NamedTuple):
+    """A minibatch of B transitions with H-observation windows."""
+
+    obs: np.ndarray  # (B, H, obs_dim) float32: the windows phi_j
+    action: np.ndarray  # (B,) int64
+    reward: np.ndarray  # (B,) float32
+    terminal: np.ndarray  # (B,) bool: the next observation ended the episode by a collision
+    next_obs: np.ndarray  # (B, H, obs_dim) float32: the windows phi_{j+1}
 
 
 class ReplayMemory:
@@ -69,18 +81,14 @@ class ReplayMemory:
         back = np.minimum(self._offsets[None, :], steps[:, None])  # pad at the episode start
         return (rows[:, None] - back) % self.capacity
 
-    def latest_window(self) -> np.ndarray:
-        """The (H, obs_dim) window ending at the newest observation (the agent's input)."""
-        return self.obs[self._window_slots(np.array([self.rows - 1]))[0]]
-
     def _sampleable(self, rows: np.ndarray) -> np.ndarray:
         slots = rows % self.capacity
         oldest = max(0, self.rows - self.capacity)
         window_start = rows - np.minimum(self.history - 1, self.step[slots])
         return self.is_transition[slots] & (window_start >= oldest) & (rows + 1 < self.rows)
 
-    def sample(self, batch_size: int, rng: np.random.Generator):
-        """A uniform minibatch: windows (B,H,D), actions, rewards, terminals, next windows."""
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """A uniform minibatch (with replacement) over the sampleable transitions."""
         if self.transitions == 0:
             raise RuntimeError("sample() from an empty replay memory")
         low = max(0, self.rows - self.capacity)
@@ -90,7 +98,7 @@ class ReplayMemory:
             rows[bad] = rng.integers(low, self.rows, size=int(bad.sum()))
             bad = ~self._sampleable(rows)
         slots = rows % self.capacity
-        return (
+        return Batch(
             self.obs[self._window_slots(rows)],
             self.action[slots],
             self.reward[slots],

@@ -15,54 +15,11 @@ from pathlib import Path
 import pandas as pd
 
 from repro.artifacts import MANIFEST, CorruptFileError, csv_rows, read_manifest, verify_run
-
-# The paper's three methods, in the order its tables list them; others sort after.
-METHOD_ORDER = ("dqn", "dqn_gru", "dqn_gru_skip")
-METHOD_LABELS = {
-    "dqn": "DQN alone",
-    "dqn_gru": "DQN + GRU",
-    "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
-}
-
-# The files' schemas as the training code writes them (repro.train.EPISODE_COLUMNS,
-# repro.evaluate.EVAL_COLUMNS / PATH_COLUMNS); restated here so that the report never imports
-# torch or MuJoCo. tests/test_report.py checks that both sides agree.
-EPISODE_COLUMNS = (
-    "episode",
-    "env_steps",
-    "sim_time_s",
-    "total_reward",
-    "mean_max_q",
-    "goals_reached",
-    "collided",
-    "epsilon",
-    "mean_loss",
-)
-EVAL_COLUMNS = (
-    "case",
-    "goal_x",
-    "goal_y",
-    "goal_distance_m",
-    "success",
-    "collided",
-    "time_to_goal_s",
-    "steps",
-)
-PATH_COLUMNS = ("case", "step", "x", "y")
+from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS, PATH_COLUMNS, method_sort_key
 
 _SEED_DIR = re.compile(r"^seed(\d+)$")
 _EVAL_FILE = re.compile(r"^eval_(\d+)\.csv$")
 _PATHS_FILE = re.compile(r"^paths_(\d+)\.csv$")
-
-
-def method_sort_key(method: str) -> tuple[int, str]:
-    return (
-        (METHOD_ORDER.index(method), "") if method in METHOD_ORDER else (len(METHOD_ORDER), method)
-    )
-
-
-def method_label(method: str) -> str:
-    return METHOD_LABELS.get(method, method)
 
 
 def read_csv_checked(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:

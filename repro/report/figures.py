@@ -21,15 +21,18 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from scipy import stats as sps  # noqa: E402
 
 from repro.artifacts import atomic_write_bytes  # noqa: E402
-from repro.report.data import METHOD_ORDER, Dataset, method_label  # noqa: E402
+from repro.report.data import Dataset  # noqa: E402
+from repro.schema import (  # noqa: E402
+    ARENA_HALF_WIDTH,
+    FIGURE_PANEL_ORDER,
+    PAPER_METHODS,
+    START_POSE,
+    method_label,
+)
 
-ARENA_HALF = 1.85  # free space [-1.85, 1.85]^2 inside the walls
-START = (0.0, 0.0)
 TRAJECTORY_CASES = 20
 MAX_WINDOW = 50
 
-# Paper's figure order: (a) DQN alone, (b) the proposed method; (c) the GRU ablation is ours.
-PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
 _COLORS = {"dqn": "tab:blue", "dqn_gru": "tab:orange", "dqn_gru_skip": "tab:green"}
 
 
@@ -40,7 +43,7 @@ def method_color(method: str) -> str:
 
 
 def panel_methods(ds: Dataset) -> list[str]:
-    return list(PANEL_ORDER) + [m for m in ds.methods if m not in PANEL_ORDER]
+    return list(FIGURE_PANEL_ORDER) + [m for m in ds.methods if m not in FIGURE_PANEL_ORDER]
 
 
 def smoothing_window(n_episodes: int) -> int:
@@ -227,7 +230,7 @@ def _pick_paths(ds: Dataset, method: str, checkpoint: int | None):
 
 
 def trajectory_figure(ds: Dataset):
-    methods = [m for m in panel_methods(ds) if m in ds.methods or m in METHOD_ORDER]
+    methods = [m for m in panel_methods(ds) if m in ds.methods or m in PAPER_METHODS]
     last = max(ds.checkpoints) if ds.checkpoints else None
     fig, axes = plt.subplots(
         1, len(methods), figsize=(4.6 * len(methods), 5.6), squeeze=False, layout="constrained"
@@ -236,22 +239,22 @@ def trajectory_figure(ds: Dataset):
     for i, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
         ax.add_patch(
             Rectangle(
-                (-ARENA_HALF, -ARENA_HALF),
-                2 * ARENA_HALF,
-                2 * ARENA_HALF,
+                (-ARENA_HALF_WIDTH, -ARENA_HALF_WIDTH),
+                2 * ARENA_HALF_WIDTH,
+                2 * ARENA_HALF_WIDTH,
                 fill=False,
                 lw=2,
                 color="0.2",
             )
         )
-        ax.set_xlim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
-        ax.set_ylim(-ARENA_HALF - 0.15, ARENA_HALF + 0.15)
+        ax.set_xlim(-ARENA_HALF_WIDTH - 0.15, ARENA_HALF_WIDTH + 0.15)
+        ax.set_ylim(-ARENA_HALF_WIDTH - 0.15, ARENA_HALF_WIDTH + 0.15)
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         label = f"({chr(ord('a') + i)}) {method_label(method)}"
         run, ckpt = _pick_paths(ds, method, last)
-        ax.plot(*START, marker="*", ms=14, color="black", zorder=5)
+        ax.plot(*START_POSE[:2], marker="*", ms=14, color="black", zorder=5)
         if run is None:
             ax.set_title(f"{label}\nno evaluation paths", fontsize=9)
             continue
@@ -297,7 +300,8 @@ def trajectory_figure(ds: Dataset):
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
     fig.suptitle(
-        f"Evaluation trajectories (first {TRAJECTORY_CASES} cases), arena walls at ±{ARENA_HALF} m",
+        f"Evaluation trajectories (first {TRAJECTORY_CASES} cases), "
+        f"arena walls at ±{ARENA_HALF_WIDTH} m",
         fontsize=10,
     )
     return fig

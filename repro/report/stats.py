@@ -20,7 +20,6 @@ __all__ = [
     "power_two_sample",
     "probability_of_improvement",
     "required_seeds",
-    "t_interval",
     "welch",
 ]
 
@@ -59,16 +58,6 @@ def bootstrap_ci(
         rng=np.random.default_rng(seed),
     )
     return (float(res.confidence_interval.low), float(res.confidence_interval.high))
-
-
-def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
-    """Student-t interval of the mean of ``values``; (nan, nan) with fewer than 2 values."""
-    a = _clean(values)
-    if a.size < 2:
-        return (math.nan, math.nan)
-    m = float(a.mean())
-    half = stats.t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size)
-    return (m - half, m + half)
 
 
 def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:

@@ -32,12 +32,11 @@ from repro.report.tables import (
     per_seed_eval,
     seed_summary,
 )
+from repro.schema import CONTROL_TIMESTEP
 
 SWEEP_SUBDIR = Path("supplementary") / "skip_sweep"
 CHECKPOINT = 500  # the first checkpoint of the main grid; `make skip-sweep` trains to it
 GRU_METHODS = ("dqn_gru", "dqn_gru_skip")  # history 4, GRU; they differ only in the skip
-# repro.env.navigation.CONTROL_TIMESTEP (a test checks): the report does not import MuJoCo.
-CONTROL_TIMESTEP_S = 0.2
 COLUMNS = [
     "action_skip",
     "seconds_held",
@@ -130,7 +129,7 @@ def sweep_table(per_seed: pd.DataFrame, checkpoint: int = CHECKPOINT) -> pd.Data
         rows.append(
             {
                 "action_skip": int(skip),
-                "seconds_held": round(skip * CONTROL_TIMESTEP_S, 6),
+                "seconds_held": round(skip * CONTROL_TIMESTEP, 6),
                 "episodes": checkpoint,
                 **seed_summary(sel),
                 "time_vs_skip1_t": t,

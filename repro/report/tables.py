@@ -12,7 +12,8 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
-from repro.report.data import METHOD_ORDER, Dataset, method_label, method_sort_key
+from repro.report.data import Dataset
+from repro.schema import PAPER_METHODS, method_label, method_sort_key
 
 # Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
 PAPER_TABLE_IV = {
@@ -133,7 +134,7 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
     P(b > a) and the smallest d detectable with 80% power at the pair's seed count."""
     at = per_seed[per_seed["episodes"] == checkpoint] if len(per_seed) else per_seed
     rows = []
-    for a, b in combinations(METHOD_ORDER, 2):
+    for a, b in combinations(PAPER_METHODS, 2):
         xa = at.loc[at["method"] == a, "success_rate"].to_numpy(dtype=float)
         xb = at.loc[at["method"] == b, "success_rate"].to_numpy(dtype=float)
         t, p = stats.welch(xb, xa)
