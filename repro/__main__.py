@@ -167,8 +167,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(p)
 
     p = sub.add_parser("evaluate", help="evaluate a saved checkpoint on the fixed cases")
-    p.add_argument("--run", type=existing_dir, required=True, help="a run directory")
-    p.add_argument("--checkpoint", type=positive_int, required=True)
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--run", type=existing_dir, help="a run directory")
+    who.add_argument(
+        "--policy",
+        choices=["heading_rule"],
+        help="a reference policy that is not learned, instead of --run: heading_rule = "
+        "clip(2 - round(phi / (pi/8)), 0, 4) from the heading error phi",
+    )
+    p.add_argument("--checkpoint", type=positive_int, help="with --run: the checkpoint episode")
+    p.add_argument("--skip", type=positive_int, default=1, help="with --policy: action skip")
+    p.add_argument("--stage", type=int, help="with --policy: the task's stage (default 1)")
+    p.add_argument("--profile", help="with --policy: the task profile (default ideal)")
+    p.add_argument("--config", help="with --policy: JSON file whose 'task' object sets the task")
     p.add_argument("--episodes", type=positive_int, default=100)
     p.add_argument("--out", help="output CSV (default <run>/evaluations/eval_<ckpt>_<n>.csv)")
     p.add_argument("--device", default="cpu")
@@ -202,6 +213,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=existing_file,
         help="a markdown report whose GENERATED blocks quote the tables (e.g. REPRODUCTION.md)",
     )
+
+    p = sub.add_parser(
+        "conditions",
+        help="the conditions sweep: every finished run and the heading rule, "
+        "evaluated under the fixed list of task conditions (cached; no training)",
+    )
+    p.add_argument("--data", type=existing_dir, default="data", help="data directory")
+    p.add_argument("--eval-episodes", type=positive_int, default=100, help="cases per evaluation")
+    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
@@ -238,6 +259,10 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    if args.policy:
+        return _evaluate_reference_policy(args)
+    if args.checkpoint is None:
+        raise UsageError("--run needs --checkpoint N")
     import torch
 
     from repro import artifacts
@@ -269,6 +294,44 @@ def cmd_evaluate(args) -> int:
     if recorded.exists() and args.episodes == config.eval_episodes:
         same = recorded.read_bytes() == out.read_bytes()
         print(f"recorded evaluation {recorded}: {'identical' if same else 'DIFFERENT'}")
+    return 0
+
+
+def _evaluate_reference_policy(args) -> int:
+    """``evaluate --policy heading_rule``: the Table IV protocol for a rule, not a run."""
+    from repro.config import EVAL_SEED, TaskConfig, _replace
+
+    task_options = read_config_file(args.config).get("task", {})
+    if not isinstance(task_options, dict):
+        raise UsageError(f"config file {args.config!r}: 'task' must be a JSON object")
+    for name in ("stage", "profile"):
+        if getattr(args, name) is not None:
+            task_options[name] = getattr(args, name)
+    task = _replace(TaskConfig(), task_options, "task")
+    if not args.out:
+        raise UsageError("--policy needs --out FILE (where to write the evaluation CSV)")
+    from repro import artifacts
+    from repro.agents.policy import HeadingRule
+    from repro.evaluate import evaluate, make_cases, summarize
+
+    cases = make_cases(task, args.episodes, EVAL_SEED)
+    results, _paths = evaluate(HeadingRule(args.skip), task, cases, EVAL_SEED)
+    artifacts.atomic_write_csv(Path(args.out), results)
+    s = summarize(results)
+    time_to_goal = f"{s['time_to_goal_s']:.2f} s" if s["success_rate"] > 0 else "n/a (no success)"
+    print(
+        f"{args.policy} (skip {args.skip}, not learned): success rate {s['success_rate']:.2f}, "
+        f"time to goal {time_to_goal}, collisions {s['collision_rate']:.2f} "
+        f"over {args.episodes} cases -> {args.out}"
+    )
+    return 0
+
+
+def cmd_conditions(args) -> int:
+    from repro.conditions import run_sweep
+
+    n = run_sweep(args.data, args.eval_episodes, args.jobs, progress=not args.no_progress)
+    print(f"conditions: {n} evaluation(s) computed, the rest were cached in {args.data}")
     return 0
 
 
@@ -324,6 +387,7 @@ COMMANDS = {
     "evaluate": cmd_evaluate,
     "reproduce": cmd_reproduce,
     "figures": cmd_figures,
+    "conditions": cmd_conditions,
     "smoke": cmd_smoke,
 }
 

@@ -37,14 +37,37 @@ def make_cases(task: TaskConfig, n: int, seed: int) -> np.ndarray:
     return np.asarray(goals, dtype=np.float64)
 
 
+START_STREAM = 1  # SeedSequence stream of the random start poses (the goals use the seed itself)
+
+
+def make_starts(task: TaskConfig, cases: np.ndarray, seed: int) -> np.ndarray:
+    """(n, 3) random start poses (x, y, yaw), one per case's goal, from ``seed``'s own stream:
+    uniform positions at least 0.3 m from the walls, the goal and the obstacles, uniform yaw
+    (``repro.env.sample_start_pose``). The goals stay those of ``make_cases``."""
+    state = np.random.SeedSequence([seed, START_STREAM]).generate_state(1)[0]
+    random_state = np.random.RandomState(int(state))
+    return np.asarray(
+        [nav.sample_start_pose(random_state, tuple(g), task.stage) for g in cases], dtype=float
+    )
+
+
 def evaluate(
-    policy: Policy, task: TaskConfig, cases: np.ndarray, seed: int
+    policy: Policy,
+    task: TaskConfig,
+    cases: np.ndarray,
+    seed: int,
+    starts: np.ndarray | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Run every case with ``policy``: (results, paths) frames (EVAL_COLUMNS, PATH_COLUMNS)."""
+    """Run every case with ``policy``: (results, paths) frames (EVAL_COLUMNS, PATH_COLUMNS).
+
+    Case i starts at ``starts[i]`` (default: the reset pose); ``goal_distance_m`` is measured
+    from the start.
+    """
     env = nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
     results, paths = [], []
     for case, goal in enumerate(cases):
-        ts = nav.reset_to(env, start=schema.START_POSE, goal=tuple(goal))
+        start = schema.START_POSE if starts is None else tuple(float(v) for v in starts[case])
+        ts = nav.reset_to(env, start=start, goal=tuple(goal))
         action = policy.reset(nav.flatten_observation(ts.observation))
         steps = 0
         x, y = env.physics.robot_position()
@@ -67,7 +90,7 @@ def evaluate(
                 case,
                 goal[0],
                 goal[1],
-                float(np.hypot(*goal)),
+                float(np.hypot(goal[0] - start[0], goal[1] - start[1])),
                 int(ok),
                 int(outcome == "collision"),
                 steps * schema.CONTROL_TIMESTEP if ok else np.nan,

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import stats, sweep
+from repro.report import conditions, stats, sweep
 from repro.report.claims import claims_markdown, claims_table
 from repro.report.data import Dataset, load
 from repro.report.figures import make_figures
@@ -50,6 +50,20 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
     make_figures(ds, table, per_seed, Path(figures_dir))
+    if conditions.has_conditions(data_dir):
+        from repro.report.figures import save_figure
+
+        seeds = conditions.per_seed(data_dir)
+        ctable = conditions.conditions_table(data_dir, seeds)
+        atomic_write_text(tables_dir / "conditions.csv", conditions.conditions_csv(ctable))
+        atomic_write_text(
+            tables_dir / "conditions.md", conditions.conditions_markdown(data_dir, ctable)
+        )
+        import matplotlib.pyplot as plt
+
+        fig = conditions.conditions_figure(data_dir, ctable, seeds)
+        save_figure(fig, Path(figures_dir) / "conditions.png")
+        plt.close(fig)
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

@@ -1,0 +1,225 @@
+"""The conditions sweep: every trained run and the heading rule, evaluated (no training) under
+a fixed list of task conditions, decided before any result in the ROS-Gazebo profile was seen.
+
+A condition is a change of the evaluation task (``TaskConfig`` fields) and, optionally, random
+start poses; the cases (goals from the evaluation seed), the policy rule and the numbers are
+the Table IV protocol's (``repro.evaluate``). Each (policy, condition) evaluation is cached in
+
+    <data>/conditions/<condition>/<source>/<method>/seed<k>/eval_<checkpoint>.csv  (+ .json)
+
+where ``<source>`` is the data directory the run comes from (``runs`` for the default grid,
+``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec,
+
+so a rerun only computes what is missing or stale (another condition definition, checkpoint
+or code version). The heading rule appears as the methods ``heading_rule`` (skip 1) and
+``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of other training regimes
+(``<data>/ros_gazebo/``, ...) are evaluated too, each under its own source name.
+``repro.report.conditions`` turns the files into ``conditions.csv``/``.md`` and
+``figures/conditions.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from repro import artifacts
+
+ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
+HEADING_RULES = {"heading_rule": 1, "heading_rule_skip10": 10}
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    description: str
+    task: dict = field(default_factory=dict)  # TaskConfig fields replaced for the evaluation
+    random_start: bool = False
+
+
+def _profile_elements() -> dict[str, dict]:
+    """Leave-one-out groups: each profile element and the ideal values that switch it off."""
+    from repro.env import PROFILES
+
+    ideal = PROFILES["ideal"]
+    groups = {"latency": ("compute_latency", "latency_jitter")}
+    groups.update({k: (k,) for k in PROFILES["ros_gazebo"] if k not in groups["latency"]})
+    groups["latency_jitter"] = ("latency_jitter",)
+    return {name: {k: ideal[k] for k in keys} for name, keys in groups.items()}
+
+
+def conditions() -> list[Condition]:
+    """The fixed list of issue 11, in order."""
+    ros = {"profile": "ros_gazebo"}
+    out = [
+        Condition("ideal", "today's task: synchronous, exact, stage 1 (the Table IV protocol)"),
+        Condition("ros_gazebo", "the paper's ROS-Gazebo loop, stage 1, C = 0.15 +- 0.05 s", ros),
+    ]
+    for c in ROS_GAZEBO_LATENCIES:
+        out.append(
+            Condition(
+                f"ros_gazebo_C{c:g}",
+                f"ROS-Gazebo, compute latency C = {c:g} s, no jitter",
+                {**ros, "compute_latency": c, "latency_jitter": 0.0},
+            )
+        )
+    for element, ideal_values in _profile_elements().items():
+        out.append(
+            Condition(
+                f"ros_gazebo_without_{element}",
+                f"ROS-Gazebo with {element} as in the ideal task (leave-one-out)",
+                {**ros, **ideal_values},
+            )
+        )
+    out.append(
+        Condition(
+            "ideal_random_start",
+            "ideal, random start poses (>= 0.3 m from walls and goal, uniform yaw)",
+            random_start=True,
+        )
+    )
+    for profile in ("ideal", "ros_gazebo"):
+        for stage in (2, 3):
+            out.append(
+                Condition(
+                    f"{profile}_stage{stage}",
+                    f"{profile}, stage {stage} ({'static' if stage == 2 else 'moving'} cylinders)",
+                    {"profile": profile, "stage": stage},
+                )
+            )
+    return out
+
+
+@dataclass(frozen=True)
+class Item:
+    """One (policy, condition) evaluation."""
+
+    condition: Condition
+    source: str  # "runs" (the default grid), "ros_gazebo", ..., or "baselines"
+    method: str
+    seed: int
+    checkpoint: int
+    run: str | None  # run directory; None for the heading rule
+
+    def path(self, data: Path) -> Path:
+        return (
+            Path(data)
+            / "conditions"
+            / self.condition.name
+            / self.source
+            / self.method
+            / f"seed{self.seed}"
+            / f"eval_{self.checkpoint}.csv"
+        )
+
+
+def _spec(item: Item, eval_episodes: int) -> dict:
+    from repro.runs import CODE_VERSION
+
+    spec = {
+        "condition": dataclasses.asdict(item.condition),
+        "source": item.source,
+        "method": item.method,
+        "seed": item.seed,
+        "checkpoint": item.checkpoint,
+        "eval_episodes": eval_episodes,
+        "repro_code": CODE_VERSION,
+    }
+    if item.run is not None:
+        ckpt = Path(item.run) / f"checkpoint_{item.checkpoint}.pt"
+        spec["checkpoint_sha256"] = artifacts.sha256_file(ckpt)
+    return spec
+
+
+def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
+    csv, meta = item.path(data), item.path(data).with_suffix(".json")
+    if not (csv.exists() and meta.exists()):
+        return False
+    try:
+        return json.loads(meta.read_text()) == _spec(item, eval_episodes)
+    except (OSError, ValueError):
+        return False
+
+
+NOT_RUN_SOURCES = ("conditions", "supplementary", "screen")
+
+
+def run_sources(data: Path) -> list[str]:
+    """Directories of ``data`` that hold finished training runs (``<method>/seed<k>/``)."""
+    return sorted(
+        d.name
+        for d in Path(data).iterdir()
+        if d.is_dir() and d.name not in NOT_RUN_SOURCES and any(d.glob("*/seed*/manifest.json"))
+    )
+
+
+def plan(data: Path) -> list[Item]:
+    """Every (policy, condition): the heading rules, and each finished run at its last
+    checkpoint."""
+    from repro.artifacts import read_manifest
+
+    policies = [("baselines", m, 0, 0, None) for m in HEADING_RULES]
+    for source in run_sources(data):
+        for manifest_path in sorted((Path(data) / source).glob("*/seed*/manifest.json")):
+            d = manifest_path.parent
+            manifest = read_manifest(d)
+            last = max(manifest["config"]["checkpoints"])
+            policies.append((source, manifest["method"], int(manifest["seed"]), int(last), str(d)))
+    return [Item(c, *p) for c in conditions() for p in policies]
+
+
+def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
+    """Evaluate one (policy, condition) and write its CSV and spec; returns its path."""
+    import torch
+
+    torch.set_num_threads(1)
+    from repro import load_policy
+    from repro.agents.policy import HeadingRule
+    from repro.config import EVAL_SEED, TaskConfig
+    from repro.evaluate import evaluate, make_cases, make_starts
+
+    if item.run is None:
+        policy, base, seed = HeadingRule(HEADING_RULES[item.method]), TaskConfig(), EVAL_SEED
+    else:
+        policy = load_policy(item.run, item.checkpoint)
+        base, seed = policy.config.task, policy.config.eval_seed
+    task = dataclasses.replace(base, **item.condition.task)
+    cases = make_cases(task, eval_episodes, seed)
+    starts = make_starts(task, cases, seed) if item.condition.random_start else None
+    results, _paths = evaluate(policy, task, cases, seed, starts=starts)
+    path = item.path(Path(data))
+    artifacts.atomic_write_csv(path, results)
+    artifacts.atomic_write_json(path.with_suffix(".json"), _spec(item, eval_episodes))
+    return str(path)
+
+
+def run_sweep(
+    data: str | Path, eval_episodes: int = 100, jobs: int = 2, progress: bool = True
+) -> int:
+    """Evaluate what is missing or stale; returns the number of evaluations computed."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    data = Path(data)
+    artifacts.atomic_write_json(
+        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in conditions()]
+    )
+    todo = [it for it in plan(data) if not _is_current(it, data, eval_episodes)]
+    if not todo:
+        return 0
+    bar = tqdm(
+        total=len(todo), unit="eval", desc="conditions", file=sys.stderr, disable=not progress
+    )
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = [pool.submit(evaluate_item, it, str(data), eval_episodes) for it in todo]
+        for f in as_completed(futures):
+            f.result()
+            bar.update(1)
+    bar.close()
+    return len(todo)
