@@ -11,6 +11,13 @@ CHECKPOINTS   ?= 500,1000,3000
 EVAL_EPISODES ?= 100
 JOBS          ?= 2
 DATA          ?= data
+# The task regime: PROFILE=ros_gazebo and/or STAGE=2|3 train into their own data directory
+# (data/ros_gazebo, data/ros_gazebo_stage2, data/ideal_stage3, ...); the default grid (ideal,
+# stage 1) stays in data/runs.
+PROFILE       ?= ideal
+STAGE         ?= 1
+REGIME        := $(if $(filter-out ideal,$(PROFILE)),$(PROFILE))$(if $(filter-out 1,$(STAGE)),$(if $(filter-out ideal,$(PROFILE)),_,ideal_)stage$(STAGE))
+RUN_DATA      := $(if $(REGIME),$(DATA)/$(REGIME),$(DATA))
 FIGURES       ?= figures
 TABLES        ?= paper_tables
 # The report quotes paper_tables/: refreshed only when the tables are the committed ones.
@@ -19,7 +26,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -33,7 +40,14 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 reproduce: $(STAMP)
 	$(PY) -m repro reproduce --methods $(METHODS) --num-seeds $(SEEDS) \
 	  $(if $(EPISODES),--episodes $(EPISODES)) --checkpoints $(CHECKPOINTS) \
-	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(DATA)
+	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(RUN_DATA) \
+	  --profile $(PROFILE) --stage $(STAGE)
+	$(MAKE) figures
+
+# Evaluation only: every finished run (at its last checkpoint) and the heading rule under the
+# fixed list of conditions (repro/conditions.py); cached, so a rerun adds only what is missing.
+conditions: $(STAMP)
+	$(PY) -m repro conditions --data $(DATA) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS)
 	$(MAKE) figures
 
 # Supplementary (not in the paper): the GRU-DQN with other skip lengths (configs/), trained

@@ -124,6 +124,13 @@ def _run_options(args) -> dict:
             options[name] = tuple(value) if name == "checkpoints" else value
     if "episodes" not in options:
         options["episodes"] = max(options.get("checkpoints", RUN_DEFAULTS.checkpoints))
+    for name in ("profile", "stage"):  # task options with a flag of their own
+        value = getattr(args, name, None)
+        if value is not None:
+            task = options.setdefault("task", {})
+            if not isinstance(task, dict):
+                raise UsageError("the config file's 'task' must be a JSON object")
+            task[name] = value
     return options
 
 
@@ -152,6 +159,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
         "--config",
         help='JSON file of run-config overrides (e.g. {"agent": {"target_update": "per_episode"}})',
     )
+    p.add_argument("--stage", type=int, help="the task's stage: 1 walls (default), 2, 3 obstacles")
+    p.add_argument("--profile", help="the task profile: ideal (default) or ros_gazebo")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
 
 

@@ -145,16 +145,19 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
         return False
 
 
-NOT_RUN_SOURCES = ("conditions", "supplementary", "screen")
+NOT_RUN_SOURCES = ("runs", "conditions", "supplementary", "screen")
 
 
-def run_sources(data: Path) -> list[str]:
-    """Directories of ``data`` that hold finished training runs (``<method>/seed<k>/``)."""
-    return sorted(
-        d.name
-        for d in Path(data).iterdir()
-        if d.is_dir() and d.name not in NOT_RUN_SOURCES and any(d.glob("*/seed*/manifest.json"))
-    )
+def run_sources(data: Path) -> dict[str, Path]:
+    """Training regimes with finished runs: ``runs`` (the default grid, ``<data>/runs``) and
+    each ``<data>/<regime>/runs`` (``make reproduce PROFILE=... STAGE=...``); the screen and
+    the supplementary runs are not part of the sweep."""
+    data = Path(data)
+    found = {"runs": data / "runs"}
+    for d in sorted(data.iterdir()) if data.is_dir() else []:
+        if d.is_dir() and d.name not in NOT_RUN_SOURCES:
+            found[d.name] = d / "runs"
+    return {k: v for k, v in found.items() if any(v.glob("*/seed*/manifest.json"))}
 
 
 def plan(data: Path) -> list[Item]:
@@ -163,8 +166,8 @@ def plan(data: Path) -> list[Item]:
     from repro.artifacts import read_manifest
 
     policies = [("baselines", m, 0, 0, None) for m in HEADING_RULES]
-    for source in run_sources(data):
-        for manifest_path in sorted((Path(data) / source).glob("*/seed*/manifest.json")):
+    for source, runs_dir in run_sources(data).items():
+        for manifest_path in sorted(runs_dir.glob("*/seed*/manifest.json")):
             d = manifest_path.parent
             manifest = read_manifest(d)
             last = max(manifest["config"]["checkpoints"])

@@ -23,6 +23,8 @@ METHOD_LABELS = {
     "dqn": "DQN alone",
     "dqn_gru": "DQN + GRU",
     "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
+    "heading_rule": "heading rule (not learned)",
+    "heading_rule_skip10": "heading rule, skip 10 (not learned)",
 }
 """How tables and figures name each method; unknown methods are shown by their key."""
 FIGURE_PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")

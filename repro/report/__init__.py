@@ -20,6 +20,31 @@ from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_
 __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
+NOT_REGIMES = ("runs", "conditions", "supplementary")
+
+
+def regime_dirs(data_dir) -> list[Path]:
+    """``<data>/<regime>/`` directories holding a grid of their own (``runs/``)."""
+    root = Path(data_dir)
+    if not root.is_dir():
+        return []
+    return sorted(d for d in root.iterdir() if d.name not in NOT_REGIMES and (d / "runs").is_dir())
+
+
+def reference_condition(data_dir) -> str:
+    """The conditions-sweep condition that is this grid's own task (for its reference rows):
+    ``ideal`` for the default grid, the regime's name (``ros_gazebo``, ``ros_gazebo_stage2``,
+    ...) for a regime directory."""
+    name = Path(data_dir).name
+    return name if name.startswith(("ideal_", "ros_gazebo")) else "ideal"
+
+
+def reference_data_dir(data_dir) -> Path:
+    """Where the conditions sweep of ``data_dir`` lives: a regime's is its parent's."""
+    d = Path(data_dir)
+    return d.parent if reference_condition(d) != "ideal" else d
+
+
 def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``),
     the claims, and the supplementary skip sweep and dense-checkpoint runs when ``data_dir``
@@ -36,7 +61,12 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     table = table_iv(ds, per_seed)
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
-    atomic_write_text(tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings))
+    references = conditions.reference_rows(
+        reference_data_dir(data_dir), reference_condition(data_dir)
+    )
+    atomic_write_text(
+        tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings, references)
+    )
     claims = claims_table(ds, per_seed)
     atomic_write_text(tables_dir / "claims.md", claims_markdown(claims))
     if sweep.has_sweep(data_dir):
@@ -64,6 +94,11 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         fig = conditions.conditions_figure(data_dir, ctable, seeds)
         save_figure(fig, Path(figures_dir) / "conditions.png")
         plt.close(fig)
+    # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
+    # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
+    for sub in regime_dirs(data_dir):
+        sub_warnings = make_all(sub, Path(figures_dir) / sub.name, tables_dir / sub.name)
+        warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

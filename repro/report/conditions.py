@@ -33,12 +33,20 @@ COLUMNS = [
     "collision_rate",
     "timeout_rate",
 ]
-BASELINES = ("heading_rule", "heading_rule_skip10")
-BASELINE_LABELS = {
-    "heading_rule": "heading rule (not learned)",
-    "heading_rule_skip10": "heading rule, skip 10 (not learned)",
-}
+BASELINES = ("heading_rule", "heading_rule_skip10")  # the reference policies, not learned
 WEAK_RULE = 0.8  # "the heading rule falls below 80% success"
+
+
+def reference_rows(data_dir: str | Path, condition: str) -> pd.DataFrame:
+    """The heading rules' rows of ``condition`` (e.g. ``ideal``, the Table IV protocol), for
+    Table IV's reference rows; empty when the sweep has not been run."""
+    if not has_conditions(data_dir):
+        return pd.DataFrame(columns=COLUMNS)
+    seeds = per_seed(data_dir)
+    if seeds.empty:
+        return pd.DataFrame(columns=COLUMNS)
+    seeds = seeds[(seeds["condition"] == condition) & seeds["method"].isin(BASELINES)]
+    return conditions_table(data_dir, seeds)
 
 
 def has_conditions(data_dir: str | Path) -> bool:
@@ -60,8 +68,6 @@ def method_key(source: str, method: str) -> str:
 
 
 def label(method: str) -> str:
-    if method in BASELINE_LABELS:
-        return BASELINE_LABELS[method]
     if "/" in method:
         source, m = method.split("/", 1)
         return f"{method_label(m)}, trained {source}"

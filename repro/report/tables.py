@@ -172,8 +172,15 @@ def _ci(lo: float, hi: float, fmt: str) -> str:
 
 
 def table_iv_markdown(
-    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, warnings: list[str]
+    ds: Dataset,
+    table: pd.DataFrame,
+    per_seed: pd.DataFrame,
+    warnings: list[str],
+    references: pd.DataFrame | None = None,
 ) -> str:
+    """Table IV next to the paper; ``references`` (``conditions.reference_rows``) adds the
+    heading rule as marked rows that are not learned."""
+
     n_expected = len(ds.seeds)
     out = [
         "# Table IV: success rate and time to goal, ours vs the paper",
@@ -212,6 +219,25 @@ def table_iv_markdown(
             f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
             f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
         )
+
+    if references is not None and len(references):
+        out += [
+            "",
+            "Reference rows, not learned: the memoryless heading rule "
+            "`a = clip(2 - round(phi / (pi/8)), 0, 4)` on the same cases and task "
+            f"(`{references['condition'].iloc[0]}` of the conditions sweep, `make conditions`). "
+            "A method can only show that it learned more than heading to the goal where it "
+            "beats this rule.",
+            "",
+            "| reference | success rate | time to goal, s | collisions | time-outs |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for r in references.itertuples(index=False):
+            out.append(
+                f"| {method_label(r.method)} | {_pct(r.success_rate)} "
+                f"| {_f(r.time_to_goal_s, '.2f')} | {_pct(r.collision_rate)} "
+                f"| {_pct(r.timeout_rate)} |"
+            )
 
     last = max(ds.checkpoints) if ds.checkpoints else None
     out += ["", f"## Pairwise comparisons of success rate after {last} episodes", ""]
