@@ -160,9 +160,9 @@ def run_sources(data: Path) -> dict[str, Path]:
     return {k: v for k, v in found.items() if any(v.glob("*/seed*/manifest.json"))}
 
 
-def plan(data: Path) -> list[Item]:
+def plan(data: Path, only: list[str] | None = None) -> list[Item]:
     """Every (policy, condition): the heading rules, and each finished run at its last
-    checkpoint."""
+    checkpoint; ``only`` restricts the conditions to those names (e.g. the smoke test)."""
     from repro.artifacts import read_manifest
 
     policies = [("baselines", m, 0, 0, None) for m in HEADING_RULES]
@@ -172,7 +172,11 @@ def plan(data: Path) -> list[Item]:
             manifest = read_manifest(d)
             last = max(manifest["config"]["checkpoints"])
             policies.append((source, manifest["method"], int(manifest["seed"]), int(last), str(d)))
-    return [Item(c, *p) for c in conditions() for p in policies]
+    chosen = [c for c in conditions() if only is None or c.name in only]
+    unknown = sorted(set(only or ()) - {c.name for c in conditions()})
+    if unknown:
+        raise ValueError(f"unknown condition(s) {unknown}; see repro.conditions.conditions()")
+    return [Item(c, *p) for c in chosen for p in policies]
 
 
 def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
@@ -201,7 +205,11 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
 
 
 def run_sweep(
-    data: str | Path, eval_episodes: int = 100, jobs: int = 2, progress: bool = True
+    data: str | Path,
+    eval_episodes: int = 100,
+    jobs: int = 2,
+    progress: bool = True,
+    only: list[str] | None = None,
 ) -> int:
     """Evaluate what is missing or stale; returns the number of evaluations computed."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -209,10 +217,12 @@ def run_sweep(
     from tqdm import tqdm
 
     data = Path(data)
+    items = plan(data, only)
+    chosen = [c for c in conditions() if only is None or c.name in only]
     artifacts.atomic_write_json(
-        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in conditions()]
+        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in chosen]
     )
-    todo = [it for it in plan(data) if not _is_current(it, data, eval_episodes)]
+    todo = [it for it in items if not _is_current(it, data, eval_episodes)]
     if not todo:
         return 0
     bar = tqdm(

@@ -1,0 +1,127 @@
+"""The conditions sweep: the fixed list, caching, and its report against hand computation."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from repro import conditions as C
+from repro.artifacts import atomic_write_csv
+from repro.config import make_run_config
+from repro.report import conditions as R
+from repro.schema import EVAL_COLUMNS
+from repro.train import train
+
+
+def test_the_condition_list_is_the_one_fixed_in_advance():
+    from repro.env import PROFILES
+
+    names = [c.name for c in C.conditions()]
+    assert names[:2] == ["ideal", "ros_gazebo"]
+    assert [f"ros_gazebo_C{c:g}" for c in (0, 0.05, 0.1, 0.2, 0.3, 0.4)] == names[2:8]
+    assert names[-5:] == [
+        "ideal_random_start",
+        "ideal_stage2",
+        "ideal_stage3",
+        "ros_gazebo_stage2",
+        "ros_gazebo_stage3",
+    ]
+    assert len(names) == len(set(names))
+    ideal, ros = PROFILES["ideal"], PROFILES["ros_gazebo"]
+    elements = [n for n in names if n.startswith("ros_gazebo_without_")]
+    # leave-one-out: every element of the profile is switched back once, and nothing else
+    switched = set()
+    for c in C.conditions():
+        if c.name in elements:
+            changed = {k for k, v in c.task.items() if k != "profile"}
+            assert all(c.task[k] == ideal[k] for k in changed)
+            switched |= changed
+    assert switched == {k for k in ros if ros[k] != ideal[k]}
+    latency = {c.name: c.task for c in C.conditions() if c.name.startswith("ros_gazebo_C")}
+    assert latency["ros_gazebo_C0.3"]["compute_latency"] == 0.3
+    assert all(t["latency_jitter"] == 0.0 for t in latency.values())
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    cfg = make_run_config("dqn", episodes=2, checkpoints=(2,), eval_episodes=2, snapshot_every=1)
+    train(cfg, [0], data / "runs", progress=False)
+    return data
+
+
+def test_the_sweep_caches_each_evaluation_and_recomputes_only_what_changed(tiny_data):
+    only = ["ideal", "ros_gazebo_C0.3"]
+    assert C.run_sweep(tiny_data, eval_episodes=3, jobs=1, progress=False, only=only) == 6
+    assert C.run_sweep(tiny_data, eval_episodes=3, jobs=1, progress=False, only=only) == 0
+    f = tiny_data / "conditions" / "ideal" / "runs" / "dqn" / "seed0" / "eval_2.csv"
+    assert len(pd.read_csv(f)) == 3
+    rule = tiny_data / "conditions" / "ideal" / "baselines" / "heading_rule" / "seed0"
+    assert json.loads((rule / "eval_0.json").read_text())["condition"]["name"] == "ideal"
+    # another spec (more cases) makes every cached file stale
+    assert C.run_sweep(tiny_data, eval_episodes=4, jobs=1, progress=False, only=only) == 6
+    table = R.conditions_table(tiny_data)
+    assert list(table.columns) == R.COLUMNS and len(table) == 6
+    rules = table[table["method"].str.startswith("heading_rule")]
+    assert (rules["seeds"] == 1).all() and (rules["checkpoint"] == 0).all()
+    ideal_rule = rules[(rules["condition"] == "ideal") & (rules["method"] == "heading_rule")]
+    assert ideal_rule["success_rate"].item() == 1.0  # the rule solves the ideal task
+
+
+def test_unknown_condition_is_refused(tiny_data):
+    with pytest.raises(ValueError, match="unknown condition"):
+        C.plan(tiny_data, only=["nope"])
+
+
+def _eval(path, success, collided):
+    n = len(success)
+    frame = pd.DataFrame(
+        {
+            "case": range(n),
+            "goal_x": 1.0,
+            "goal_y": 0.0,
+            "goal_distance_m": 1.0,
+            "success": success,
+            "collided": collided,
+            "time_to_goal_s": [7.0 + i if s else np.nan for i, s in enumerate(success)],
+            "steps": 40,
+        },
+        columns=list(EVAL_COLUMNS),
+    )
+    atomic_write_csv(path, frame)
+
+
+def test_report_numbers_against_hand_computation(tmp_path):
+    root = tmp_path / "conditions"
+    root.mkdir()
+    (root / "conditions.json").write_text(
+        json.dumps(
+            [
+                {"name": "a", "description": "first", "task": {}, "random_start": False},
+                {"name": "b", "description": "second", "task": {}, "random_start": False},
+            ]
+        )
+    )
+    # condition a: two seeds of dqn (success 3/4 and 1/4), the rule at 4/4
+    _eval(root / "a/runs/dqn/seed0/eval_30.csv", [1, 1, 1, 0], [0, 0, 0, 1])
+    _eval(root / "a/runs/dqn/seed1/eval_30.csv", [1, 0, 0, 0], [0, 1, 1, 0])
+    _eval(root / "a/baselines/heading_rule/seed0/eval_0.csv", [1, 1, 1, 1], [0, 0, 0, 0])
+    # condition b: the rule fails half the cases
+    _eval(root / "b/baselines/heading_rule/seed0/eval_0.csv", [1, 0, 1, 0], [0, 0, 0, 1])
+    table = R.conditions_table(tmp_path)
+    dqn = table[(table["condition"] == "a") & (table["method"] == "dqn")].iloc[0]
+    assert dqn["seeds"] == 2 and dqn["success_rate"] == pytest.approx(0.5)
+    # time to goal: seed 0 mean(7, 8, 9) = 8, seed 1: 7 -> 7.5
+    assert dqn["time_to_goal_s"] == pytest.approx(7.5)
+    assert dqn["collision_rate"] == pytest.approx((0.25 + 0.5) / 2)
+    assert dqn["timeout_rate"] == pytest.approx((0.0 + 0.25) / 2)
+    assert [tuple(r) for r in table[["condition", "method"]].to_numpy()] == [
+        ("a", "heading_rule"),
+        ("a", "dqn"),
+        ("b", "heading_rule"),
+    ]
+    md = R.conditions_markdown(tmp_path, table)
+    assert "falls below 80% success:** `b`." in md
+    refs = R.reference_rows(tmp_path, "b")
+    assert refs["success_rate"].tolist() == [0.5]
