@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from repro.config import METHODS, ConfigError, RunConfig, field_docs, make_run_config
+from repro.schema import ABLATION_METHODS, PAPER_METHODS
 
 RUN_DEFAULTS = RunConfig()
 RUN_DOCS = field_docs(RunConfig)
@@ -194,7 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
 
     p = sub.add_parser("reproduce", help="the whole grid: methods x seeds (resumable)")
-    p.add_argument("--methods", type=parse_methods, default=list(METHODS))
+    p.add_argument(
+        "--methods",
+        type=parse_methods,
+        default=list(PAPER_METHODS),
+        help=f"comma-separated (default: the paper's {','.join(PAPER_METHODS)}; "
+        f"ablations: {','.join(ABLATION_METHODS)})",
+    )
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
     seeds.add_argument("--num-seeds", type=positive_int, help="N means seeds 0..N-1")

@@ -17,6 +17,8 @@ import inspect
 import json
 from dataclasses import dataclass, field
 
+from repro import schema
+
 ENV_OPTIONS = ("lidar_noise", "collision_penalty", "goal_reward")
 
 
@@ -58,8 +60,9 @@ class AgentConfig:
     """Algorithm 1 (DQN, optionally with a GRU over a window and action skipping)."""
 
     network: str = "mlp"
-    """'mlp': 26-64-64-dropout-5 [ROBOTIS]; 'gru': time-distributed 26->64 relu, GRU(64),
-    64 relu, 5 [paper Fig. 2]."""
+    """'mlp': (26 x history)-64-64-dropout-5, the window's observations concatenated
+    [ROBOTIS, history 1]; 'gru': time-distributed 26->64 relu, GRU(64), 64 relu, 5
+    [paper Fig. 2]."""
     history: int = 1
     """Observations per network input (the window); 4 for the GRU methods. [paper]"""
     action_skip: int = 1
@@ -114,10 +117,6 @@ class AgentConfig:
                 isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                 f"{name} must be an integer >= 1, got {value!r}",
             )
-        _check(
-            self.network == "gru" or self.history == 1,
-            f"the mlp network takes one observation: history must be 1, got {self.history}",
-        )
         _check(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout!r}")
         _check(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
         _check(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
@@ -144,12 +143,29 @@ class AgentConfig:
         )
 
 
-# The paper's three methods: one agent, three configs.
+# One agent, one config per method (names, labels and order: repro.schema). The paper's three
+# methods first; then the ablations (not in the paper), each changing one thing of a parent
+# method to say where an effect comes from (ABLATION_PARENTS; a test checks that the configs
+# differ in exactly those fields).
 METHODS: dict[str, AgentConfig] = {
     "dqn": AgentConfig(network="mlp", history=1, action_skip=1),
     "dqn_gru": AgentConfig(network="gru", history=4, action_skip=1),
     "dqn_gru_skip": AgentConfig(network="gru", history=4, action_skip=10),
+    # dropout alone: dqn without its ROBOTIS dropout
+    "dqn_nodrop": AgentConfig(network="mlp", history=1, action_skip=1, dropout=0.0),
+    # history without recurrence: the 4 observations stacked into the MLP (104 inputs)
+    "dqn_stack": AgentConfig(network="mlp", history=4, action_skip=1, dropout=0.0),
+    # skipping without the GRU
+    "dqn_skip": AgentConfig(network="mlp", history=1, action_skip=10),
 }
+if tuple(METHODS) != schema.PAPER_METHODS + schema.ABLATION_METHODS:  # names live in schema
+    raise ImportError("repro.config.METHODS and repro.schema's method names disagree")
+ABLATION_PARENTS = {
+    "dqn_nodrop": ("dqn", {"dropout"}),
+    "dqn_stack": ("dqn_nodrop", {"history"}),
+    "dqn_skip": ("dqn", {"action_skip"}),
+}
+
 
 EVAL_SEED = 20_240_001
 """Seed of the fixed evaluation cases; disjoint from training seeds (which are < 10**6)."""

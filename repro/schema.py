@@ -18,11 +18,16 @@ FIRST_GOAL = (0.6, 0.0)
 
 # -- the methods ------------------------------------------------------------------------------
 PAPER_METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
-"""The paper's three methods, in the order its tables list them."""
+"""The paper's three methods, in the order its tables list them (``make reproduce``)."""
+ABLATION_METHODS = ("dqn_nodrop", "dqn_stack", "dqn_skip")
+"""Ablations, not in the paper (``make ablations``): each isolates one change."""
 METHOD_LABELS = {
     "dqn": "DQN alone",
     "dqn_gru": "DQN + GRU",
     "dqn_gru_skip": "DQN + GRU + action skipping (proposed)",
+    "dqn_nodrop": "DQN without dropout (ablation)",
+    "dqn_stack": "DQN on 4 stacked observations (ablation)",
+    "dqn_skip": "DQN + action skipping (ablation)",
     "heading_rule": "heading rule (not learned)",
     "heading_rule_skip10": "heading rule, skip 10 (not learned)",
 }
@@ -32,10 +37,11 @@ FIGURE_PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
 
 
 def method_sort_key(method: str) -> tuple[int, str]:
-    """Paper methods first, in the paper's order; others after, alphabetically."""
-    if method in PAPER_METHODS:
-        return (PAPER_METHODS.index(method), "")
-    return (len(PAPER_METHODS), method)
+    """Paper methods first, in the paper's order, then the ablations; others alphabetically."""
+    known = PAPER_METHODS + ABLATION_METHODS
+    if method in known:
+        return (known.index(method), "")
+    return (len(known), method)
 
 
 def method_label(method: str) -> str:

@@ -12,7 +12,12 @@ from pathlib import Path
 
 from repro.artifacts import atomic_write_text
 from repro.report import conditions, stats, sweep
-from repro.report.claims import claims_markdown, claims_table
+from repro.report.claims import (
+    attribution_markdown,
+    attribution_table,
+    claims_markdown,
+    claims_table,
+)
 from repro.report.data import Dataset, load
 from repro.report.figures import make_figures
 from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_markdown
@@ -68,7 +73,11 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings, references)
     )
     claims = claims_table(ds, per_seed)
-    atomic_write_text(tables_dir / "claims.md", claims_markdown(claims))
+    attribution = attribution_table(ds, per_seed)
+    claims_text = claims_markdown(claims)
+    if len(attribution):
+        claims_text += attribution_markdown(attribution)
+    atomic_write_text(tables_dir / "claims.md", claims_text)
     if sweep.has_sweep(data_dir):
         sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds)
         for w in sweep_warnings:

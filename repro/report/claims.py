@@ -68,6 +68,15 @@ def _reward_spread(ep: pd.DataFrame) -> float:
     return float(late["total_reward"].std(ddof=1)) if len(late) > 1 else math.nan
 
 
+def _reward_cv(ep: pd.DataFrame) -> float:
+    """Spread relative to level (SD / |mean|): a method with lower reward has a smaller SD for
+    that reason alone."""
+    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]["total_reward"]
+    if len(late) < 2 or late.mean() == 0:
+        return math.nan
+    return float(late.std(ddof=1) / abs(late.mean()))
+
+
 def _early_max_q(ep: pd.DataFrame) -> float:
     early = ep[ep["episode"] <= 500]
     return float(early["mean_max_q"].mean()) if len(early) else math.nan
@@ -163,6 +172,14 @@ def claims_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
         proposed_vs_dqn,
     )
     rows += _family(
+        "C3",
+        f"CV of total reward (SD / |mean|), episodes >= {EPSILON_FLOOR_EPISODE}",
+        "all",
+        _per_seed_training(ds, _reward_cv),
+        False,
+        proposed_vs_dqn,
+    )
+    rows += _family(
         "C4",
         "mean max-Q, episodes 1-500",
         "1-500",
@@ -179,6 +196,114 @@ def claims_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
         proposed_vs_dqn,
     )
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+# The ablations' comparisons (not in the paper): (A, B, what A - B isolates).
+ATTRIBUTION = [
+    ("dqn_gru", "dqn_stack", "recurrence (GRU vs the same 4 observations stacked)"),
+    ("dqn_stack", "dqn_nodrop", "history (4 stacked observations vs 1)"),
+    ("dqn_nodrop", "dqn", "no dropout (vs ROBOTIS dropout 0.2)"),
+    ("dqn_skip", "dqn", "skipping without the GRU"),
+    ("dqn_gru_skip", "dqn_gru", "skipping with the GRU"),
+]
+ATTRIBUTION_COLUMNS = [
+    "measure",
+    "episodes",
+    "a",
+    "b",
+    "isolates",
+    "mean_a",
+    "mean_b",
+    "t",
+    "p",
+    "p_holm",
+    "cohens_d",
+    "n_a",
+    "n_b",
+    "verdict",
+]
+
+
+def _attribution_family(measure, episodes, samples, pairs) -> list[dict]:
+    rows = []
+    for a_name, b_name, isolates in pairs:
+        a, b = samples.get(a_name, np.array([])), samples.get(b_name, np.array([]))
+        t, p = stats.welch(a, b)
+        rows.append(
+            {
+                "measure": measure,
+                "episodes": episodes,
+                "a": a_name,
+                "b": b_name,
+                "isolates": isolates,
+                "mean_a": float(a.mean()) if a.size else math.nan,
+                "mean_b": float(b.mean()) if b.size else math.nan,
+                "t": t,
+                "p": p,
+                "cohens_d": stats.cohens_d(a, b),
+                "n_a": a.size,
+                "n_b": b.size,
+            }
+        )
+    for r, ph in zip(rows, stats.holm([r["p"] for r in rows]), strict=True):
+        r["p_holm"] = float(ph)
+        a, b = samples.get(r["a"], np.array([])), samples.get(r["b"], np.array([]))
+        if math.isfinite(ph):
+            word = "higher" if r["mean_a"] > r["mean_b"] else "lower"
+            r["verdict"] = f"A {word}" if ph < 0.05 else "no significant difference"
+        elif a.size >= 2 and b.size >= 2 and np.ptp(a) == 0 and np.ptp(b) == 0:
+            r["verdict"] = "no difference (every seed equal)" if a[0] == b[0] else "no variance"
+        else:
+            r["verdict"] = "not testable"
+    return rows
+
+
+def attribution_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
+    """The ablations' comparisons on C1-C4's measures (and the reward CV), Welch per seed,
+    Holm over the comparisons of one measure; only pairs whose methods both have data."""
+    pairs = [p for p in ATTRIBUTION if p[0] in ds.methods and p[1] in ds.methods]
+    rows: list[dict] = []
+    if not pairs:
+        return pd.DataFrame(rows, columns=ATTRIBUTION_COLUMNS)
+    for ckpt in ds.checkpoints:
+        at = per_seed[per_seed["episodes"] == ckpt] if len(per_seed) else per_seed
+        for column in ("success_rate", "time_to_goal_s"):
+            samples = {}
+            for m in ds.methods:
+                v = at.loc[at["method"] == m, column].to_numpy(dtype=float) if len(at) else []
+                samples[m] = np.asarray(v, dtype=float)[np.isfinite(v)]
+            rows += _attribution_family(column, ckpt, samples, pairs)
+    for measure, episodes, fn in (
+        (f"collision fraction, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _collision_fraction),
+        (f"std of total reward, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _reward_spread),
+        (f"CV of total reward, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _reward_cv),
+        ("mean max-Q, episodes 1-500", "1-500", _early_max_q),
+        ("episode where smoothed max-Q reaches 90% of final", "all", _rise_episode),
+    ):
+        rows += _attribution_family(measure, episodes, _per_seed_training(ds, fn), pairs)
+    return pd.DataFrame(rows, columns=ATTRIBUTION_COLUMNS)
+
+
+def attribution_markdown(table: pd.DataFrame) -> str:
+    lines = [
+        "",
+        "## Attribution from the ablations (not in the paper)",
+        "",
+        "Each row compares two methods that differ in one thing (`isolates`). Per-seed values, "
+        "Welch's t-test, Holm correction over the comparisons of one measure at one checkpoint; "
+        "a verdict needs Holm p < 0.05.",
+        "",
+        "| measure | episodes | A | B | isolates | mean A | mean B | Welch t | p (Holm) "
+        "| Cohen's d | seeds | verdict |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---|---|",
+    ]
+    for r in table.itertuples():
+        lines.append(
+            f"| {r.measure} | {r.episodes} | {r.a} | {r.b} | {r.isolates} | {_fmt(r.mean_a)} "
+            f"| {_fmt(r.mean_b)} | {_fmt(r.t)} | {_fmt(r.p_holm)} | {_fmt(r.cohens_d)} "
+            f"| {r.n_a}/{r.n_b} | {r.verdict} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _fmt(x, spec=".3g") -> str:

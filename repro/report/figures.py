@@ -23,6 +23,7 @@ from scipy import stats as sps  # noqa: E402
 from repro.artifacts import atomic_write_bytes  # noqa: E402
 from repro.report.data import Dataset  # noqa: E402
 from repro.schema import (  # noqa: E402
+    ABLATION_METHODS,
     ARENA_HALF_WIDTH,
     FIGURE_PANEL_ORDER,
     PAPER_METHODS,
@@ -43,7 +44,14 @@ def method_color(method: str) -> str:
 
 
 def panel_methods(ds: Dataset) -> list[str]:
-    return list(FIGURE_PANEL_ORDER) + [m for m in ds.methods if m not in FIGURE_PANEL_ORDER]
+    """Fig. 6/7 panels: the paper's layout, then methods that are neither paper methods nor
+    ablations (the ablations get figures of their own)."""
+    others = [m for m in ds.methods if m not in FIGURE_PANEL_ORDER + ABLATION_METHODS]
+    return list(FIGURE_PANEL_ORDER) + others
+
+
+def ablation_methods(ds: Dataset) -> list[str]:
+    return [m for m in ABLATION_METHODS if m in ds.methods]
 
 
 def smoothing_window(n_episodes: int) -> int:
@@ -91,8 +99,8 @@ def mean_band(matrix: pd.DataFrame, confidence: float = 0.95):
     return mean, mean - half, mean + half, n
 
 
-def curve_figure(ds: Dataset, column: str, ylabel: str, title: str):
-    methods = panel_methods(ds)
+def curve_figure(ds: Dataset, column: str, ylabel: str, title: str, methods=None):
+    methods = panel_methods(ds) if methods is None else methods
     n_max = max((len(r.episodes) for r in ds.runs.values() if r.episodes is not None), default=0)
     window = smoothing_window(n_max)
     fig, axes = plt.subplots(
@@ -333,6 +341,20 @@ def make_figures(
         ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed)),
         ("trajectories", ("png",), lambda: trajectory_figure(ds)),
     ]
+    ablations = ablation_methods(ds)
+    if ablations:  # their own figures, so that Fig. 6/7 keep the paper's layout
+        for name, column, ylabel, fig in (
+            ("fig6_total_reward", "total_reward", "total reward", "Fig. 6"),
+            ("fig7_max_q", "mean_max_q", "max Q (mean over the episode's steps)", "Fig. 7"),
+        ):
+            title = f"Ablations, not in the paper: {ylabel} per episode, as in {fig}"
+            jobs.append(
+                (
+                    f"{name}_ablations",
+                    ("png",),
+                    lambda c=column, y=ylabel, t=title: curve_figure(ds, c, y, t, ablations),
+                )
+            )
     for name, fmts, build in jobs:
         fig = build()
         try:

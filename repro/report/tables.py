@@ -13,7 +13,7 @@ import pandas as pd
 
 from repro.report import stats
 from repro.report.data import Dataset
-from repro.schema import PAPER_METHODS, method_label, method_sort_key
+from repro.schema import ABLATION_METHODS, PAPER_METHODS, method_label, method_sort_key
 
 # Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
 PAPER_TABLE_IV = {
@@ -171,6 +171,31 @@ def _ci(lo: float, hi: float, fmt: str) -> str:
     return "" if not (np.isfinite(lo) and np.isfinite(hi)) else f" [{lo:{fmt}}, {hi:{fmt}}]"
 
 
+def _table_iv_rows(table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int) -> list[str]:
+    out = []
+    for r in table.itertuples(index=False):
+        notes = []
+        if r.seeds < n_expected:
+            notes.append(f"incomplete ({r.seeds}/{n_expected} seeds)")
+        at = per_seed[(per_seed["method"] == r.method) & (per_seed["episodes"] == r.episodes)]
+        timed = int(np.isfinite(at["time_to_goal_s"].to_numpy(dtype=float)).sum())
+        if timed == 0 and r.seeds:
+            notes.append("no success: no time to goal")
+        elif timed < r.seeds:
+            notes.append(f"time to goal over {timed} of {r.seeds} seeds (others: no success)")
+        note = "; ".join(notes)
+        sr = _pct(r.success_rate) + _ci(
+            100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
+        )
+        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
+        psr = _f(100 * r.paper_success_rate, ".0f", unit="%")
+        out.append(
+            f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
+            f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
+        )
+    return out
+
+
 def table_iv_markdown(
     ds: Dataset,
     table: pd.DataFrame,
@@ -199,26 +224,18 @@ def table_iv_markdown(
         "| time to goal, s (ours) | time to goal, s (paper) | note |",
         "|---|---:|---:|---|---:|---|---:|---|",
     ]
-    for r in table.itertuples(index=False):
-        notes = []
-        if r.seeds < n_expected:
-            notes.append(f"incomplete ({r.seeds}/{n_expected} seeds)")
-        at = per_seed[(per_seed["method"] == r.method) & (per_seed["episodes"] == r.episodes)]
-        timed = int(np.isfinite(at["time_to_goal_s"].to_numpy(dtype=float)).sum())
-        if timed == 0 and r.seeds:
-            notes.append("no success: no time to goal")
-        elif timed < r.seeds:
-            notes.append(f"time to goal over {timed} of {r.seeds} seeds (others: no success)")
-        note = "; ".join(notes)
-        sr = _pct(r.success_rate) + _ci(
-            100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
-        )
-        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
-        psr = _f(100 * r.paper_success_rate, ".0f", unit="%")
-        out.append(
-            f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
-            f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
-        )
+    header = out[-2:]
+    ablation = table["method"].isin(ABLATION_METHODS)
+    out += _table_iv_rows(table[~ablation], per_seed, n_expected)
+    if ablation.any():
+        out += [
+            "",
+            "Ablations, not in the paper (`make ablations`): each changes one thing of a "
+            "paper method (`repro/config.py`, `ABLATION_PARENTS`).",
+            "",
+            *header,
+        ]
+        out += _table_iv_rows(table[ablation], per_seed, n_expected)
 
     if references is not None and len(references):
         out += [
