@@ -26,7 +26,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce ablations conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -43,6 +43,12 @@ reproduce: $(STAMP)
 	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(RUN_DATA) \
 	  --profile $(PROFILE) --stage $(STAGE)
 	$(MAKE) figures
+
+# Ablations (not in the paper): dropout, history without recurrence, skipping without the
+# GRU; the same grid, into the same data/runs/ (or a regime's directory).
+ABLATIONS ?= dqn_nodrop,dqn_stack,dqn_skip
+ablations: $(STAMP)
+	$(MAKE) reproduce METHODS=$(ABLATIONS)
 
 # Evaluation only: every finished run (at its last checkpoint) and the heading rule under the
 # fixed list of conditions (repro/conditions.py); cached, so a rerun adds only what is missing.

@@ -90,7 +90,9 @@ def make_network(config: RunConfig, n_models: int) -> StackedQNetwork:
     """An untrained network of the config's architecture (weights to be loaded)."""
     a = config.agent
     gens = [torch.Generator().manual_seed(0) for _ in range(n_models)]
-    return StackedQNetwork(a.network, nav.OBS_DIM, nav.NUM_ACTIONS, a.hidden, a.dropout, gens)
+    return StackedQNetwork(
+        a.network, nav.OBS_DIM, nav.NUM_ACTIONS, a.hidden, a.dropout, gens, a.history
+    )
 
 
 def save_checkpoint(

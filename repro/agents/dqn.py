@@ -80,7 +80,8 @@ class DQNAgent:
             for k in self.seeds
         ]
         net_args = (config.network, obs_dim, num_actions, config.hidden, config.dropout)
-        self.online = StackedQNetwork(*net_args, self.torch_gens).to(self.device)
+        self.online = StackedQNetwork(*net_args, self.torch_gens, config.history)
+        self.online.to(self.device)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self.optimizer = StackedRMSprop(
             self.online.parameters(), config.learning_rate, config.rmsprop_rho, config.rmsprop_eps

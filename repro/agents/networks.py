@@ -55,11 +55,13 @@ class StackedQNetwork(nn.Module):
         hidden: int,
         dropout: float,
         generators: list[torch.Generator],
+        history: int = 1,
     ):
         super().__init__()
         if network not in ("mlp", "gru"):
             raise ValueError(f"network must be 'mlp' or 'gru', got {network!r}")
         self.network, self.obs_dim, self.num_actions = network, obs_dim, num_actions
+        self.history = history  # the MLP takes the window's H observations concatenated
         self.hidden, self.dropout = hidden, dropout
         per_seed = [self._init_one(g) for g in generators]
         for name in per_seed[0]:
@@ -76,6 +78,7 @@ class StackedQNetwork(nn.Module):
     def _init_one(self, g: torch.Generator) -> dict[str, torch.Tensor]:
         n_in, h, n_out = self.obs_dim, self.hidden, self.num_actions
         if self.network == "mlp":
+            n_in = n_in * self.history
             return {
                 "w1": lecun_uniform((n_in, h), n_in, g),
                 "b1": torch.zeros(1, h),
@@ -108,7 +111,9 @@ class StackedQNetwork(nn.Module):
         """
         s, b, hist, d = windows.shape
         if self.network == "mlp":
-            x = windows[:, :, -1, :]
+            if hist != self.history:
+                raise ValueError(f"the mlp takes windows of {self.history}, got {hist}")
+            x = windows.reshape(s, b, hist * d)  # oldest first, the newest observation last
             x = torch.relu(torch.baddbmm(self.b1, x, self.w1))
             x = torch.relu(torch.baddbmm(self.b2, x, self.w2))
             if dropout_masks is not None:
