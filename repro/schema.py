@@ -6,6 +6,8 @@ use the same names and numbers as the code that writes the files.
 
 from __future__ import annotations
 
+import numbers
+
 # -- the task ---------------------------------------------------------------------------------
 CONTROL_TIMESTEP = 0.2
 """Seconds of simulated time per control step: one 5 Hz LiDAR frame. [ROBOTIS]"""
@@ -68,3 +70,83 @@ EVAL_COLUMNS = (
 """``eval_<n>.csv``: one row per evaluation case (Table IV)."""
 PATH_COLUMNS = ("case", "step", "x", "y")
 """``paths_<n>.csv``: the true robot position at every step of every evaluation case."""
+
+# -- env profiles -----------------------------------------------------------------------------
+# Pure data and validation, so that TaskConfig can check them without importing MuJoCo.
+ENV_PROFILE_OPTIONS = (
+    "compute_latency",
+    "latency_jitter",
+    "beam_layout",
+    "near_range",
+    "collision_rule",
+    "wheel_acceleration",
+    "odometry",
+    "stop_on_goal",
+)
+"""The ROS-Gazebo loop elements, each its own env option (README_ENV.md has the sources)."""
+ENV_PROFILES = {
+    "ideal": {
+        "compute_latency": 0.0,
+        "latency_jitter": 0.0,
+        "beam_layout": "uniform",
+        "near_range": "clip",
+        "collision_rule": "contact_or_range",
+        "wheel_acceleration": 0.0,
+        "odometry": "wheel",
+        "stop_on_goal": False,
+    },
+    "ros_gazebo": {
+        "compute_latency": 0.15,
+        "latency_jitter": 0.05,
+        "beam_layout": "gazebo",
+        "near_range": "no_hit",
+        "collision_rule": "scan",
+        "wheel_acceleration": 1.0,
+        "odometry": "ground_truth_30hz",
+        "stop_on_goal": True,
+    },
+}
+"""Defaults of each profile: "ideal" is the synchronous task; "ros_gazebo" the paper's loop."""
+_ENV_CHOICES = {
+    "beam_layout": ("uniform", "gazebo"),
+    "near_range": ("clip", "no_hit"),
+    "collision_rule": ("contact_or_range", "scan"),
+    "odometry": ("wheel", "ground_truth_30hz"),
+}
+
+
+def resolve_env_profile(profile: str = "ideal", **options) -> dict:
+    """The profile's option values with the given (non-None) ``options`` overriding them.
+
+    Raises ValueError (one line) on an unknown profile, option or value, a negative time or
+    acceleration, or ``latency_jitter > compute_latency``.
+    """
+    if profile not in ENV_PROFILES:
+        raise ValueError(
+            f"Unknown profile {profile!r}; allowed profiles are {tuple(ENV_PROFILES)}."
+        )
+    unknown = sorted(set(options) - set(ENV_PROFILE_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"Unknown profile option(s) {unknown}; allowed are {list(ENV_PROFILE_OPTIONS)}."
+        )
+    out = dict(ENV_PROFILES[profile])
+    out.update({k: v for k, v in options.items() if v is not None})
+    for key in ("compute_latency", "latency_jitter", "wheel_acceleration"):
+        value = out[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or value != value:
+            raise ValueError(f"{key} must be a real number, got {value!r}.")
+        if not (0.0 <= value < float("inf")):
+            raise ValueError(f"{key} must be finite and >= 0, got {value!r}.")
+        out[key] = float(value)
+    if out["latency_jitter"] > out["compute_latency"]:
+        raise ValueError(
+            f"latency_jitter ({out['latency_jitter']!r}) must not exceed compute_latency "
+            f"({out['compute_latency']!r}): the latency must stay >= 0."
+        )
+    for key, allowed in _ENV_CHOICES.items():
+        if out[key] not in allowed:
+            raise ValueError(f"Unknown {key} {out[key]!r}; allowed values are {allowed}.")
+    if not isinstance(out["stop_on_goal"], bool):
+        raise ValueError(f"stop_on_goal must be True or False, got {out['stop_on_goal']!r}.")
+    return out

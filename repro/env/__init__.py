@@ -1,6 +1,8 @@
 """TurtleBot3 LiDAR navigation environments (dm_control, with a gymnasium adapter).
 
-State save/restore lives in module functions: `get_state(env)` / `set_state(env, state)`.
+Modules: `navigation` (physics, task, `NavigationEnvironment`, `load` and the named stage
+constructors), `state` (`reset_to`, `get_state`, `set_state`); profile defaults live in
+`repro.schema.ENV_PROFILES` (MuJoCo-free, shared with `repro.config.TaskConfig`).
 """
 
 import ctypes.util
@@ -25,6 +27,8 @@ import numpy as np  # noqa: E402
 
 from repro.env.navigation import (  # noqa: E402
     ANGULAR_VELOCITIES,
+    ARENA_HALF_WIDTH,
+    BEAM_ANGLES,
     CONTROL_TIMESTEP,
     DEFAULT_TASK_OPTIONS,
     DEFAULT_TIME_LIMIT,
@@ -32,54 +36,73 @@ from repro.env.navigation import (  # noqa: E402
     LIDAR_MAX_RANGE,
     LIDAR_MIN_RANGE,
     LINEAR_VELOCITY,
+    MAX_GOAL_DISTANCE,
     NUM_ACTIONS,
     NUM_BEAMS,
     OBS_DIM,
     PHYSICS_TIMESTEP,
+    PROFILE_OPTIONS,
     STAGES,
     START_POSE,
     WHEEL_RADIUS,
     WHEEL_SEPARATION,
     Navigation,
+    NavigationEnvironment,
     Physics,
     get_model_xml,
-    get_state,
     load,
-    reset_to,
+    moving_obstacles,
     sample_goal,
-    set_state,
+    sample_start_pose,
+    scan_collision,
     shaping_reward,
+    static_obstacles,
+    walls,
 )
+from repro.env.state import get_state, reset_to, set_state  # noqa: E402
+from repro.schema import ENV_PROFILES  # noqa: E402
 
 __all__ = [
     "ANGULAR_VELOCITIES",
+    "ARENA_HALF_WIDTH",
+    "BEAM_ANGLES",
     "CONTROL_TIMESTEP",
     "DEFAULT_TASK_OPTIONS",
     "DEFAULT_TIME_LIMIT",
+    "ENV_PROFILES",
     "FIRST_GOAL",
+    "GYM_IDS",
     "LIDAR_MAX_RANGE",
     "LIDAR_MIN_RANGE",
     "LINEAR_VELOCITY",
+    "MAX_GOAL_DISTANCE",
     "NUM_ACTIONS",
     "NUM_BEAMS",
     "OBS_DIM",
     "PHYSICS_TIMESTEP",
+    "PROFILE_OPTIONS",
     "STAGES",
     "START_POSE",
     "WHEEL_RADIUS",
     "WHEEL_SEPARATION",
     "FlatObservation",
     "Navigation",
+    "NavigationEnvironment",
     "Physics",
     "flatten_observation",
     "get_model_xml",
     "get_state",
     "load",
     "make_gym",
+    "moving_obstacles",
     "reset_to",
     "sample_goal",
+    "sample_start_pose",
+    "scan_collision",
     "set_state",
     "shaping_reward",
+    "static_obstacles",
+    "walls",
 ]
 
 
@@ -97,45 +120,73 @@ class FlatObservation(gymnasium.ObservationWrapper):
 
     `reset(seed=...)` restarts the goal history (first goal (0.6, 0)) so that a seed alone
     determines the episode, as gymnasium expects. `dm_env` gives the wrapped dm_control env.
+    `info` has `is_success` (a goal reached this step), `goals_reached` and `collided`
+    (this episode).
     """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_TIMESTEP)}
 
     def __init__(self, env, dm_env):
         super().__init__(env)
         self.dm_env = dm_env
+        # shimmy sets render_fps from control_timestep in ms (200): the LiDAR rate is 5 Hz.
+        self.metadata = {**env.metadata, "render_fps": round(1 / CONTROL_TIMESTEP)}
         low = np.array([LIDAR_MIN_RANGE] * NUM_BEAMS + [-np.pi, 0.0], dtype=np.float32)
-        high = np.array([LIDAR_MAX_RANGE] * NUM_BEAMS + [np.pi, np.inf], dtype=np.float32)
+        high = np.array(
+            [LIDAR_MAX_RANGE] * NUM_BEAMS + [np.pi, MAX_GOAL_DISTANCE], dtype=np.float32
+        )
         self.observation_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self.dm_env.task.restart()
-        return super().reset(seed=seed, options=options)
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, {**info, **self._task_info()}
 
     def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)
-        if truncated and self.dm_env.task.collided:
-            # dm_control reports discount 1 at the step limit even for a collision there
-            terminated, truncated = True, False
-        return obs, reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, {**info, **self._task_info()}
+
+    def _task_info(self):
+        task = self.dm_env.task
+        return {
+            "is_success": bool(task.goal_reached),
+            "goals_reached": int(task.goals_reached),
+            "collided": bool(task.collided),
+        }
 
     def observation(self, observation):
         return flatten_observation(observation)
 
 
 def make_gym(
-    stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, *, render_mode=None, **task_options
+    stage=1,
+    seed=None,
+    time_limit=DEFAULT_TIME_LIMIT,
+    *,
+    profile="ideal",
+    render_mode=None,
+    **options,
 ):
     """Gymnasium view of `load(...)`: Discrete(5) actions, Box(26,) float32 observations.
 
-    Collision -> terminated (discount 0), time limit -> truncated (via shimmy).
-    `render_mode` ("rgb_array" or None) is passed to shimmy's DmControlCompatibilityV0.
+    Collision -> terminated (discount 0), time limit -> truncated (via shimmy). `profile`
+    and `options` are those of `load`. `render_mode` ("rgb_array" or None) is passed to
+    shimmy's DmControlCompatibilityV0.
     """
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
-    dm_env = load(stage=stage, seed=seed, time_limit=time_limit, **task_options)
+    dm_env = load(stage=stage, seed=seed, time_limit=time_limit, profile=profile, **options)
     env = DmControlCompatibilityV0(
         dm_env,
         render_mode=render_mode,
         render_kwargs={"camera_id": "top", "width": 240, "height": 240},
     )
     return FlatObservation(env, dm_env)
+
+
+GYM_IDS = {stage: f"repro/NavStage{stage}-v0" for stage in STAGES}
+"""gymnasium ids registered on import: `gymnasium.make(GYM_IDS[1], profile="ros_gazebo")`."""
+for _stage, _id in GYM_IDS.items():
+    if _id not in gymnasium.registry:  # importlib.reload must not warn
+        gymnasium.register(id=_id, entry_point="repro.env:make_gym", kwargs={"stage": _stage})

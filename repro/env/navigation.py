@@ -16,7 +16,10 @@ that is a typo (the set is symmetric), and its order is the mirror image of this
 import collections
 import math
 import os
+import re
+import warnings
 
+import dm_env
 import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
@@ -24,11 +27,23 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
+from repro.schema import (
+    ARENA_HALF_WIDTH,
+    CONTROL_TIMESTEP,
+    ENV_PROFILE_OPTIONS,
+    FIRST_GOAL,
+    START_POSE,
+    resolve_env_profile,
+)
+
 _XML_PATH = os.path.join(os.path.dirname(__file__), "turtlebot3.xml")
 
-# Timing: one control step = one 5 Hz LiDAR frame; 20 physics substeps of 10 ms each.
-CONTROL_TIMESTEP = 0.2
+# Timing: one control step = one 5 Hz LiDAR frame (CONTROL_TIMESTEP, from repro.schema);
+# 20 physics substeps of 10 ms each.
 PHYSICS_TIMESTEP = 0.01
+# gazebo_ros_diff_drive's updateRate (turtlebot3_burger.gazebo.xacro): the wheel-acceleration
+# limit and the ground-truth /odom act at this rate (on the 0.01 s physics grid, see below).
+DIFF_DRIVE_RATE = 30
 DEFAULT_TIME_LIMIT = 50.0
 
 # Robot (TurtleBot3 Burger) and action set.
@@ -44,14 +59,23 @@ LIDAR_MIN_RANGE = 0.12
 LIDAR_MAX_RANGE = 3.5
 LIDAR_OFFSET = (-0.032, 0.0)  # mount position in the robot frame (x, y), metres
 OBS_DIM = NUM_BEAMS + 2
+# Beam directions (rad, CCW from the heading). "uniform": k * 15 deg. "gazebo": the
+# lds_lfcd_sensor's 24 samples over [min_angle 0, max_angle 6.28319] (MultiRayShape::Init:
+# yaw_i = i * (max - min) / (samples - 1)), so beams 0 and 23 both point forward.
+GAZEBO_LIDAR_MAX_ANGLE = 6.28319
+BEAM_ANGLES = {
+    "uniform": tuple(math.radians(15 * k) for k in range(NUM_BEAMS)),
+    "gazebo": tuple(k * GAZEBO_LIDAR_MAX_ANGLE / (NUM_BEAMS - 1) for k in range(NUM_BEAMS)),
+}
 
-# Arena and goals (ROBOTIS stage 1 respawn rules).
-ARENA_HALF_WIDTH = 1.85  # free space is [-1.85, 1.85]^2
+# Arena (free space [-ARENA_HALF_WIDTH, ARENA_HALF_WIDTH]^2, from repro.schema) and goals
+# (ROBOTIS stage 1 respawn rules).
+MAX_GOAL_DISTANCE = 2.0 * math.sqrt(2.0) * ARENA_HALF_WIDTH
+"""Upper bound of the distance observation: the diagonal of the free space (5.23 m)."""
+START_CLEARANCE = 0.3  # sample_start_pose: metres from walls, goal and obstacle surfaces
 OBSTACLE_POSITIONS = ((0.6, 0.6), (0.6, -0.6), (-0.6, 0.6), (-0.6, -0.6))
 OBSTACLE_RADIUS = 0.15
 OBSTACLE_ANGULAR_VELOCITY = 0.5  # stage 3, rad/s about the origin
-FIRST_GOAL = (0.6, 0.0)
-START_POSE = (0.0, 0.0, 0.0)
 STAGES = (1, 2, 3)
 
 DEFAULT_TASK_OPTIONS = {
@@ -62,9 +86,11 @@ DEFAULT_TASK_OPTIONS = {
     "goal_reward": 200.0,
     # Goal reached when the true distance is below this (m).
     "goal_radius": 0.20,
-    # Collision when the smallest noise-free beam is below this (m), or on wall contact.
+    # Collision when the smallest beam is below this (m); see the collision_rule option.
     "collision_range": 0.13,
 }
+PROFILE_OPTIONS = ENV_PROFILE_OPTIONS
+"""Options set by `profile` (defaults in `repro.schema.ENV_PROFILES`, sources in README)."""
 
 # Wheel speed commands (rad/s) per action: w_l = (v - w L/2) / r, w_r = (v + w L/2) / r.
 _WHEEL_SPEEDS = tuple(
@@ -75,7 +101,6 @@ _WHEEL_SPEEDS = tuple(
     for w in ANGULAR_VELOCITIES
 )
 _SENSOR_BIT = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 _TWO_PI = 2.0 * math.pi
 
 
@@ -106,11 +131,24 @@ def _stage_obstacles_xml(stage):
     )
 
 
-def get_model_xml(stage=1):
-    """Returns the MJCF string of the given stage."""
+_SITE_ZAXIS = re.compile(r'(<site name="lidar_(\d\d)" pos="[^"]*" zaxis=")[^"]*(")')
+
+
+def get_model_xml(stage=1, beam_layout="uniform"):
+    """Returns the MJCF string of the given stage and beam layout ("uniform" or "gazebo")."""
     _check_stage(stage)
+    if beam_layout not in BEAM_ANGLES:
+        raise ValueError(f"Unknown beam_layout {beam_layout!r}; allowed are {tuple(BEAM_ANGLES)}.")
     with open(_XML_PATH) as f:
         xml = f.read()
+    if beam_layout != "uniform":  # the file's own sites are the uniform layout
+
+        def zaxis(match):
+            angle = BEAM_ANGLES[beam_layout][int(match.group(2))]
+            return f"{match.group(1)}{math.cos(angle)!r} {math.sin(angle)!r} 0{match.group(3)}"
+
+        xml, n = _SITE_ZAXIS.subn(zaxis, xml)
+        assert n == NUM_BEAMS, n
     return xml.replace("<!-- OBSTACLES -->", _stage_obstacles_xml(stage))
 
 
@@ -139,26 +177,115 @@ def _check_task_options(task_options):
     return options
 
 
-def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, **task_options):
-    """Returns the navigation `control.Environment` of a stage.
+def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **options):
+    """Returns the navigation environment (a `control.Environment`) of a stage.
 
     Args:
       stage: 1 (walls), 2 (static cylinders) or 3 (rotating cylinders).
-      seed: seed or `np.random.RandomState` of the task (goal sampling, LiDAR noise).
-      time_limit: episode length in seconds (50 s = 250 control steps); ends with discount 1.
-      **task_options: overrides of `DEFAULT_TASK_OPTIONS` (lidar_noise, collision_penalty,
-        goal_reward, goal_radius, collision_range).
+      seed: seed or `np.random.RandomState` of the task (goals, LiDAR noise, latency jitter).
+      time_limit: episode length in simulated seconds (50 s = 250 LiDAR ticks); ends with
+        discount 1 unless the last step collides.
+      profile: "ideal" (the synchronous task, the default) or "ros_gazebo" (the ROS-Gazebo
+        loop of the paper); it only sets the defaults of `PROFILE_OPTIONS`.
+      **options: task options (`DEFAULT_TASK_OPTIONS`: lidar_noise, collision_penalty,
+        goal_reward, goal_radius, collision_range) and profile options (compute_latency,
+        latency_jitter, beam_layout, near_range, collision_rule, wheel_acceleration,
+        odometry, stop_on_goal); an option given here (not None) overrides the profile.
 
     Raises:
-      ValueError: on an unknown stage or task option.
+      ValueError: on an unknown stage, profile, option or option value.
     """
     _check_stage(stage)
-    options = _check_task_options(task_options)
-    physics = Physics.from_xml_string(get_model_xml(stage))
-    task = Navigation(stage=stage, random=seed, **options)
-    return control.Environment(
-        physics, task, time_limit=time_limit, control_timestep=CONTROL_TIMESTEP
+    profile_options = resolve_env_profile(
+        profile, **{k: options.pop(k) for k in PROFILE_OPTIONS if k in options}
     )
+    task_options = _check_task_options(options)
+    physics = Physics.from_xml_string(get_model_xml(stage, profile_options["beam_layout"]))
+    task = Navigation(stage=stage, random=seed, **task_options, **profile_options)
+    return NavigationEnvironment(physics, task, time_limit=time_limit)
+
+
+def walls(seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **options):
+    """Stage 1, the paper's testbed: the walled 3.7 m square only. Same arguments as `load`."""
+    return load(1, seed=seed, time_limit=time_limit, profile=profile, **options)
+
+
+def static_obstacles(seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **options):
+    """Stage 2: walls and four cylinders r = 0.15 m at (+-0.6, +-0.6). Arguments as `load`."""
+    return load(2, seed=seed, time_limit=time_limit, profile=profile, **options)
+
+
+def moving_obstacles(seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **options):
+    """Stage 3: the stage-2 cylinders circle the origin at 0.5 rad/s. Arguments as `load`."""
+    return load(3, seed=seed, time_limit=time_limit, profile=profile, **options)
+
+
+class NavigationEnvironment(control.Environment):
+    """`control.Environment` whose episodes are counted in LiDAR ticks and end terminally on
+    a collision, also on the time-limit step.
+
+    One `step` spans one tick (0.2 s) in the ideal task and more under compute latency
+    (`Navigation.advance`). The episode is truncated (discount 1) at the first step whose
+    scan tick reaches ``time_limit / CONTROL_TIMESTEP``; a collision gives discount 0 always.
+    """
+
+    def __init__(self, physics, task, time_limit=DEFAULT_TIME_LIMIT):
+        super().__init__(physics, task, time_limit=time_limit, control_timestep=CONTROL_TIMESTEP)
+        self._ticks = 0
+
+    @property
+    def ticks(self):
+        """LiDAR ticks (of CONTROL_TIMESTEP) of simulated time since the episode began."""
+        return self._ticks
+
+    def elapsed_time(self):
+        """Simulated seconds since the episode began: ``ticks * CONTROL_TIMESTEP``."""
+        return self._ticks * CONTROL_TIMESTEP
+
+    @property
+    def step_count(self):
+        """Agent steps taken in this episode."""
+        return self._step_count
+
+    @property
+    def reset_next_step(self):
+        """True when the next `step` starts a new episode (after LAST or before any reset)."""
+        return self._reset_next_step
+
+    @property
+    def n_sub_steps(self):
+        """Physics steps per LiDAR tick (20)."""
+        return self._n_sub_steps
+
+    def restore_counters(self, step_count, ticks, reset_next_step):
+        """Sets the episode counters (for `repro.env.set_state`)."""
+        self._step_count = int(step_count)
+        self._ticks = int(ticks)
+        self._reset_next_step = bool(reset_next_step)
+
+    def reset(self):
+        self._ticks = 0
+        return super().reset()
+
+    def step(self, action):
+        if self._reset_next_step:
+            return self.reset()
+        task, physics = self._task, self._physics
+        span = task.advance(action, physics, self._ticks, self._n_sub_steps)
+        task.after_step(physics)
+        reward = task.get_reward(physics)
+        observation = task.get_observation(physics)
+        if self._flat_observation:
+            observation = control.flatten_observation(observation)
+        self._step_count += 1
+        self._ticks += span
+        discount = task.get_termination(physics)
+        if discount is None and self._ticks >= self._step_limit:
+            discount = 1.0
+        if discount is not None:
+            self._reset_next_step = True
+            return dm_env.TimeStep(dm_env.StepType.LAST, reward, discount, observation)
+        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, observation)
 
 
 class Physics(dm_mujoco.Physics):
@@ -239,7 +366,7 @@ class Physics(dm_mujoco.Physics):
         return out
 
     def lidar(self):
-        """Noise-free 24 ranges (m), beam k at k*15 deg CCW from the heading, in [0.12, 3.5]."""
+        """Noise-free 24 ranges (m) along the layout's beams (`BEAM_ANGLES`), in [0.12, 3.5]."""
         return np.clip(self.lidar_raw(), LIDAR_MIN_RANGE, LIDAR_MAX_RANGE)
 
     def hazard_contact(self):
@@ -271,15 +398,20 @@ class Physics(dm_mujoco.Physics):
             self._qvel[dof_adr] = OBSTACLE_ANGULAR_VELOCITY
 
 
-def sample_goal(random_state, previous_goal, stage=1):
+def sample_goal(random_state, previous_goal, stage=None):
     """Draws a goal with the ROBOTIS stage 1-3 respawn rule (a pure function of the state).
 
     Candidates lie on a 0.1 m grid in [-1.2, 1.2]^2. A candidate is rejected if it lies
     within 0.4 m on both axes of an obstacle site (+-0.6, +-0.6) or of the origin, or closer
     than 1 m on both axes to `previous_goal` (the goal being replaced); `previous_goal` may
-    be None. The same rule is used in every stage.
+    be None. The rule is the same in every stage: `stage` is deprecated and ignored.
     """
-    _check_stage(stage)
+    if stage is not None:
+        warnings.warn(
+            "sample_goal's stage argument is deprecated: the rule is the same in every stage",
+            DeprecationWarning,
+            stacklevel=2,
+        )
     if previous_goal is None:
         px = py = math.inf
     else:
@@ -296,6 +428,34 @@ def sample_goal(random_state, previous_goal, stage=1):
         if round(abs(gx - px), 9) < 1.0 and round(abs(gy - py), 9) < 1.0:
             continue
         return gx, gy
+
+
+def sample_start_pose(random_state, goal, stage=1):
+    """Draws a start pose (x, y, yaw), a pure function of `random_state`.
+
+    (x, y) is uniform over the points at least `START_CLEARANCE` (0.3 m) from the walls,
+    from `goal` and, in stages 2 and 3, from the cylinder surfaces at their initial
+    positions (rejection sampling); yaw is uniform in [-pi, pi).
+    """
+    _check_stage(stage)
+    half = ARENA_HALF_WIDTH - START_CLEARANCE
+    gx, gy = float(goal[0]), float(goal[1])
+    obstacles = () if stage == 1 else OBSTACLE_POSITIONS
+    min_obstacle = OBSTACLE_RADIUS + START_CLEARANCE
+    while True:
+        x = float(random_state.uniform(-half, half))
+        y = float(random_state.uniform(-half, half))
+        if math.hypot(x - gx, y - gy) < START_CLEARANCE:
+            continue
+        if any(math.hypot(x - ox, y - oy) < min_obstacle for ox, oy in obstacles):
+            continue
+        return x, y, float(random_state.uniform(-math.pi, math.pi))
+
+
+def scan_collision(scan, collision_range):
+    """ROBOTIS `getState`: ``collision_range > min(scan) > 0`` (a 0 reading never counts)."""
+    m = float(np.min(scan))
+    return 0.0 < m < collision_range
 
 
 def _check_action(action):
@@ -316,16 +476,24 @@ def _check_action(action):
     return a
 
 
+def _is_controller_substep(n):
+    """True if a DIFF_DRIVE_RATE tick k / 30 s falls in ((n - 1) * 0.01, n * 0.01] s."""
+    # Integer form of floor(t * 30) changing: substeps 0, 4, 7, 10, 14, 17, 20, ...
+    return (DIFF_DRIVE_RATE * n) // 100 > (DIFF_DRIVE_RATE * (n - 1)) // 100
+
+
 class Navigation(base.Task):
     """Goal-reaching with the ROBOTIS shaping reward; goals respawn, episodes go on.
 
-    Observation (from the wheel-odometry pose, like the original): `lidar` (24,) ranges,
-    `heading` (1,) = angle to goal minus yaw in [-pi, pi], `distance` (1,) to the goal.
+    Observation: `lidar` (24,) ranges, `heading` (1,) = angle to goal minus yaw in
+    [-pi, pi], `distance` (1,) to the goal, from the odometry pose (`odometry` option:
+    wheel odometry, or the true pose at the last 30 Hz tick rounded to 0.01 as ROBOTIS).
     After a goal is reached the observation already refers to the new goal.
 
     Reward: collision_penalty on collision (episode ends, discount 0); goal_reward on
     reaching the goal (new goal, episode goes on); otherwise
     ``round(5 * tr_a, 2) * 2 ** (D_c / D_g)`` with ``tr_a = 1 - 2 |wrap(phi + (a-2) pi/8)| / pi``.
+    The profile options (README_ENV.md) change timing, sensing and actuation.
     """
 
     def __init__(
@@ -337,6 +505,14 @@ class Navigation(base.Task):
         goal_radius,
         collision_range,
         random=None,
+        compute_latency=0.0,
+        latency_jitter=0.0,
+        beam_layout="uniform",
+        near_range="clip",
+        collision_rule="contact_or_range",
+        wheel_acceleration=0.0,
+        odometry="wheel",
+        stop_on_goal=False,
     ):
         super().__init__(random=random)
         self.stage = stage
@@ -345,6 +521,34 @@ class Navigation(base.Task):
         self.goal_reward = goal_reward
         self.goal_radius = goal_radius
         self.collision_range = collision_range
+        profile = resolve_env_profile(
+            "ideal",
+            compute_latency=compute_latency,
+            latency_jitter=latency_jitter,
+            beam_layout=beam_layout,
+            near_range=near_range,
+            collision_rule=collision_rule,
+            wheel_acceleration=wheel_acceleration,
+            odometry=odometry,
+            stop_on_goal=stop_on_goal,
+        )
+        self.options = profile
+        """The resolved profile options (a dict of PROFILE_OPTIONS)."""
+        self.compute_latency = profile["compute_latency"]
+        self.latency_jitter = profile["latency_jitter"]
+        self.beam_layout = profile["beam_layout"]
+        self.near_range = profile["near_range"]
+        self.collision_rule = profile["collision_rule"]
+        self.wheel_acceleration = profile["wheel_acceleration"]
+        self.odometry_source = profile["odometry"]
+        self.stop_on_goal = profile["stop_on_goal"]
+        # The exact ideal step (one physics call per tick) wherever nothing needs substeps.
+        self._synchronous = (
+            self.compute_latency == 0.0
+            and self.latency_jitter == 0.0
+            and self.wheel_acceleration == 0.0
+            and self.odometry_source == "wheel"
+        )
         self._raw = np.empty(NUM_BEAMS)
         self._scan = np.empty(NUM_BEAMS)
         self._pending_start = None
@@ -355,13 +559,15 @@ class Navigation(base.Task):
     def restart(self):
         """Forgets the goal history: the next episode starts with the first goal (0.6, 0)."""
         self.goal = np.array(FIRST_GOAL, dtype=float)
-        self.previous_goal = np.array(FIRST_GOAL, dtype=float)
         self.goal_distance = 1.0
         self.odometry = np.array(START_POSE, dtype=float)
         self._wheels = np.zeros(2)
         self.goals_reached = 0
+        self.goal_reached = False
         self.collided = False
         self._action = 2
+        self._rim_target = np.zeros(2)
+        self._rim_speed = np.zeros(2)
         self._reward = 0.0
         self._discount = None
         self._heading = 0.0
@@ -387,14 +593,13 @@ class Navigation(base.Task):
                 (NUM_BEAMS,), np.float64, LIDAR_MIN_RANGE, LIDAR_MAX_RANGE, name="lidar"
             ),
             heading=specs.BoundedArray((1,), np.float64, -math.pi, math.pi, name="heading"),
-            distance=specs.BoundedArray((1,), np.float64, 0.0, np.inf, name="distance"),
+            distance=specs.BoundedArray((1,), np.float64, 0.0, MAX_GOAL_DISTANCE, name="distance"),
         )
 
     def initialize_episode(self, physics):
         # After a collision or timeout the original keeps the goal; only reset_to changes it.
         start = START_POSE if self._pending_start is None else self._pending_start
         if self._pending_goal is not None:
-            self.previous_goal = self.goal
             self.goal = self._pending_goal
         self._pending_start = self._pending_goal = None
         physics.set_robot_pose(*start)
@@ -402,7 +607,10 @@ class Navigation(base.Task):
         physics.set_goal_marker(*self.goal)
         self.odometry = np.array(start, dtype=float)
         self._wheels = physics.wheel_angles()
+        self._rim_target = np.zeros(2)  # the robot stands until the first command
+        self._rim_speed = np.zeros(2)
         self.goals_reached = 0
+        self.goal_reached = False
         self.collided = False
         self._discount = None
         self._reward = 0.0
@@ -416,11 +624,87 @@ class Navigation(base.Task):
         left, right = _WHEEL_SPEEDS[a]
         physics.set_wheel_speeds(left, right)
 
+    def advance(self, action, physics, ticks, n_sub_steps):
+        """Runs the physics of one agent step from scan tick `ticks`; returns the ticks spanned.
+
+        The previous command runs for the compute latency C (drawn from [C - j, C + j] with
+        the task's RNG when j > 0, rounded to the nearest 0.01 s physics step), then `action`
+        is applied; the step ends at the first scan tick strictly after that. With C = 0 and
+        no 30 Hz element this is the plain step: `before_step`, then one tick of physics.
+        """
+        if self._synchronous:
+            self.before_step(action, physics)
+            physics.step(n_sub_steps)
+            return 1
+        a = _check_action(action)
+        latency = self.compute_latency
+        if self.latency_jitter > 0.0:
+            latency = float(
+                self.random.uniform(latency - self.latency_jitter, latency + self.latency_jitter)
+            )
+        s = s0 = ticks * n_sub_steps
+        s_apply = s0 + int(round(latency / PHYSICS_TIMESTEP))
+        end_tick = s_apply // n_sub_steps + 1
+        s_end = end_tick * n_sub_steps
+        wheel_odometry = self.odometry_source == "wheel"
+        # Odometry messages: the true pose at each 30 Hz tick strictly before the scan.
+        pose = self.odometry.copy()
+        applied = False
+        while s < s_end:
+            if not applied and s == s_apply:
+                self._apply_command(a, physics)
+                applied = True
+            if _is_controller_substep(s):
+                self._controller_update(physics)
+                if not wheel_odometry:
+                    pose[:] = (*physics.robot_position(), physics.robot_yaw())
+            nxt = s + 1
+            while nxt < s_end and not _is_controller_substep(nxt) and nxt != s_apply:
+                nxt += 1
+            physics.step(nxt - s)
+            s = nxt
+            if wheel_odometry and s < s_end:  # after_step integrates the last chunk
+                self._update_odometry(physics)
+        if not wheel_odometry:
+            self.odometry = pose
+        return end_tick - ticks
+
+    def _apply_command(self, action, physics):
+        # cmd_vel arrives: without an acceleration limit the servos get it at once (as the
+        # ideal step); with one, the next 30 Hz controller update starts the ramp.
+        self._action = action
+        left, right = _WHEEL_SPEEDS[action]
+        self._rim_target[:] = (left * WHEEL_RADIUS, right * WHEEL_RADIUS)
+        if self.wheel_acceleration == 0.0:
+            physics.set_wheel_speeds(left, right)
+
+    def _controller_update(self, physics):
+        # gazebo_ros_diff_drive: the wheel rim speed command moves towards the target by at
+        # most wheelAcceleration / updateRate per update (a rate limit on the set-point).
+        if self.wheel_acceleration == 0.0:
+            return
+        limit = self.wheel_acceleration / DIFF_DRIVE_RATE
+        step = np.clip(self._rim_target - self._rim_speed, -limit, limit)
+        self._rim_speed += step
+        physics.set_wheel_speeds(*(self._rim_speed / WHEEL_RADIUS))
+
+    def _stop(self, physics):
+        # setReward publishes a zero Twist after a goal: the robot stops until the next command.
+        self._rim_target[:] = 0.0
+        if self.wheel_acceleration == 0.0:
+            physics.set_wheel_speeds(0.0, 0.0)
+
     def after_step(self, physics):
-        self._update_odometry(physics)
+        if self.odometry_source == "wheel":
+            self._update_odometry(physics)
+        self.goal_reached = False
         raw = physics.lidar_raw(self._raw)
-        collided = float(raw.min()) < self.collision_range or physics.hazard_contact()
-        self._read_scan(physics, raw)
+        if self.collision_rule == "contact_or_range":
+            collided = float(raw.min()) < self.collision_range or physics.hazard_contact()
+            self._read_scan(physics, raw)
+        else:
+            self._read_scan(physics, raw)
+            collided = scan_collision(self._scan, self.collision_range)
         if collided:
             self.collided = True
             self._reward = self.collision_penalty
@@ -429,9 +713,12 @@ class Navigation(base.Task):
         position = physics.robot_position()
         if math.hypot(position[0] - self.goal[0], position[1] - self.goal[1]) < self.goal_radius:
             self.goals_reached += 1
+            self.goal_reached = True
             self._reward = self.goal_reward
             self._respawn_goal(physics)
             self._update_goal_terms()
+            if self.stop_on_goal:
+                self._stop(physics)
             return
         self._update_goal_terms()
         self._reward = shaping_reward(
@@ -461,9 +748,15 @@ class Navigation(base.Task):
             physics.lidar_raw(scan)
         else:
             np.copyto(scan, raw)
+        near = None
+        if self.near_range == "no_hit":
+            # Gazebo's rays start at the minimum range: nearer surfaces are not hit.
+            near = scan < LIDAR_MIN_RANGE
         if self.lidar_noise > 0.0:
             scan += self.lidar_noise * self.random.standard_normal(NUM_BEAMS)
         np.clip(scan, LIDAR_MIN_RANGE, LIDAR_MAX_RANGE, out=scan)
+        if near is not None:
+            scan[near] = LIDAR_MAX_RANGE  # inf, which ROBOTIS maps to 3.5; Gazebo adds no noise
         self._observation_stale = False
 
     def _update_odometry(self, physics):
@@ -500,36 +793,43 @@ class Navigation(base.Task):
         dy = float(self.goal[1]) - y
         self._heading = _wrap(math.atan2(dy, dx) - yaw)
         self._distance = math.hypot(dx, dy)
+        if self.odometry_source == "ground_truth_30hz":
+            # ROBOTIS getOdometry / getState round heading and distance to 2 decimals.
+            self._heading = round(self._heading, 2)
+            self._distance = round(self._distance, 2)
 
     def _set_goal_distance(self):
         # D_g from the odometry pose, as the original; floored so 2**(D_c/D_g) stays finite.
         dx = float(self.goal[0]) - float(self.odometry[0])
         dy = float(self.goal[1]) - float(self.odometry[1])
-        self.goal_distance = max(math.hypot(dx, dy), self.goal_radius, 1e-3)
+        distance = math.hypot(dx, dy)
+        if self.odometry_source == "ground_truth_30hz":
+            distance = round(distance, 2)  # ROBOTIS getGoalDistace
+        self.goal_distance = max(distance, self.goal_radius, 1e-3)
 
     def _respawn_goal(self, physics):
-        new_goal = sample_goal(self.random, self.goal, self.stage)
-        self.previous_goal = self.goal
+        new_goal = sample_goal(self.random, self.goal)
         self.goal = np.array(new_goal, dtype=float)
         physics.set_goal_marker(*new_goal)
         # Refresh body poses so a render right now shows the marker at the new goal.
         mujoco.mj_kinematics(physics._m, physics._d)
         self._set_goal_distance()
 
-    # Episode state, for get_state / set_state.
+    # Episode state, for repro.env.get_state / set_state.
     def get_task_state(self):
-        """Task part of module `get_state(env)`, as plain python / numpy values."""
+        """Task part of `repro.env.get_state(env)`, as plain python / numpy values."""
         name, keys, pos, has_gauss, cached = self.random.get_state()
         return {
             "stage": int(self.stage),
             "goal": self.goal.copy(),
-            "previous_goal": self.previous_goal.copy(),
             "goal_distance": float(self.goal_distance),
             "odometry": self.odometry.copy(),
             "wheels": self._wheels.copy(),
             "goals_reached": int(self.goals_reached),
             "collided": bool(self.collided),
             "action": int(self._action),
+            "rim_target": self._rim_target.copy(),
+            "rim_speed": self._rim_speed.copy(),
             "random": {
                 "bit_generator": str(name),
                 "keys": np.array(keys, dtype=np.uint32),
@@ -540,19 +840,22 @@ class Navigation(base.Task):
         }
 
     def set_task_state(self, state):
-        """Restores `get_task_state()` output (the task part of module `set_state`)."""
+        """Restores `get_task_state()` output; accepts the older dicts (with previous_goal,
+        without the rim speeds, which were then always the action's own)."""
         if int(state["stage"]) != self.stage:
             raise ValueError(
                 f"State is of stage {state['stage']}, this task is stage {self.stage}."
             )
         self.goal = np.array(state["goal"], dtype=float)
-        self.previous_goal = np.array(state["previous_goal"], dtype=float)
         self.goal_distance = float(state["goal_distance"])
         self.odometry = np.array(state["odometry"], dtype=float)
         self._wheels = np.array(state["wheels"], dtype=float)
         self.goals_reached = int(state["goals_reached"])
         self.collided = bool(state["collided"])
         self._action = int(state["action"])
+        default_rim = np.array(_WHEEL_SPEEDS[self._action]) * WHEEL_RADIUS
+        self._rim_target = np.array(state.get("rim_target", default_rim), dtype=float)
+        self._rim_speed = np.array(state.get("rim_speed", default_rim), dtype=float)
         r = state["random"]
         self.random.set_state(
             (
@@ -571,52 +874,3 @@ def shaping_reward(heading, distance, action, goal_distance):
     """ROBOTIS shaping reward in closed form (reference facts, section 1)."""
     tr = 1.0 - 2.0 * abs(_wrap(heading + (action - 2) * math.pi / 8)) / math.pi
     return round(5.0 * tr, 2) * 2.0 ** (distance / goal_distance)
-
-
-def reset_to(env, start=START_POSE, goal=FIRST_GOAL):
-    """Starts a new episode of `env` at `start` = (x, y, yaw) with goal (x, y).
-
-    The task's random state is not used to choose the goal (it is still used for LiDAR
-    noise). Later plain resets keep this goal until one is reached, like any goal.
-    """
-    env.task.set_next_episode(start=start, goal=goal)
-    return env.reset()
-
-
-def get_state(env):
-    """Everything needed to continue `env`'s episode bit-for-bit, as a plain dict.
-
-    Holds MuJoCo's full integration state (incl. warm start, mocap goal marker and time),
-    the task state (goal, previous goal, D_g, odometry, counters, the RandomState state)
-    and the `control.Environment` step counter and reset flag. Values are numpy arrays,
-    python scalars/strings or nested dicts: storable without pickle (e.g. np.savez of a
-    flattened dict, or JSON with arrays as lists).
-    """
-    physics = env.physics
-    m, d = physics.model.ptr, physics.data.ptr
-    buf = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
-    mujoco.mj_getState(m, d, buf, _STATE_SPEC)
-    return {
-        "version": 1,
-        "physics": buf,
-        "task": env.task.get_task_state(),
-        "environment": {
-            "step_count": int(env._step_count),
-            "reset_next_step": bool(env._reset_next_step),
-        },
-    }
-
-
-def set_state(env, state):
-    """Restores `get_state` output into `env` (e.g. a fresh one from `load` of that stage)."""
-    physics = env.physics
-    m, d = physics.model.ptr, physics.data.ptr
-    buf = np.asarray(state["physics"], dtype=np.float64)
-    if buf.shape != (mujoco.mj_stateSize(m, _STATE_SPEC),):
-        raise ValueError("Physics state size does not match this model (another stage?).")
-    env.task.set_task_state(state["task"])
-    mujoco.mj_setState(m, d, buf, _STATE_SPEC)
-    # Recompute positions, contacts and sensors, as the last step's mj_step1 had done.
-    physics.forward()
-    env._step_count = int(state["environment"]["step_count"])
-    env._reset_next_step = bool(state["environment"]["reset_next_step"])
