@@ -320,12 +320,13 @@ class Physics(dm_mujoco.Physics):
             self._obstacle_joint = (int(j.qposadr[0]), int(j.dofadr[0]))
         assert m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
 
-    def step(self, nstep=1):
+    def step(self, nstep=1, sensors=True):
         """Advances `nstep` substeps; sensors (the 24 rays) are computed only at the end.
 
         Same contract as dm_control's legacy step (mj_step2, mj_step, then mj_step1 so that
         positions, contacts and sensors match the final qpos), but the rangefinders are
-        disabled during the substeps, whose sensor values nobody reads.
+        disabled during the substeps, whose sensor values nobody reads. `sensors=False`
+        also skips them at the end (a chunk of a step that ends between scans).
         """
         m, d = self._m, self._d
         with self.check_invalid_state():
@@ -334,9 +335,12 @@ class Physics(dm_mujoco.Physics):
                 mujoco.mj_step2(m, d)
                 if nstep > 1:
                     mujoco.mj_step(m, d, nstep - 1)
+                if not sensors:
+                    mujoco.mj_step1(m, d)
             finally:
                 m.opt.disableflags &= ~_SENSOR_BIT
-            mujoco.mj_step1(m, d)
+            if sensors:
+                mujoco.mj_step1(m, d)
 
     # Robot state (true, from the simulator).
     def robot_position(self):
@@ -661,7 +665,7 @@ class Navigation(base.Task):
             nxt = s + 1
             while nxt < s_end and not _is_controller_substep(nxt) and nxt != s_apply:
                 nxt += 1
-            physics.step(nxt - s)
+            physics.step(nxt - s, sensors=nxt == s_end)
             s = nxt
             if wheel_odometry and s < s_end:  # after_step integrates the last chunk
                 self._update_odometry(physics)
