@@ -14,7 +14,12 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 
+from repro.schema import ENV_PROFILE_OPTIONS, resolve_env_profile
+
 ENV_OPTIONS = ("lidar_noise", "collision_penalty", "goal_reward")
+PROFILE_FIELDS = ("profile", *ENV_PROFILE_OPTIONS)
+"""TaskConfig fields of the env profile; left out of ``to_dict`` while at their defaults, so
+that the configs (and snapshot checks) of ideal runs read exactly as before they existed."""
 
 
 class ConfigError(ValueError):
@@ -40,14 +45,51 @@ class TaskConfig:
     """Reward of a collision; the episode ends with discount 0. [paper; ROBOTIS used -200]"""
     goal_reward: float = 200.0
     """Reward for reaching the goal; a new goal is spawned and the episode goes on. [ROBOTIS]"""
+    # The ROS-Gazebo loop (reference facts section 7; repro/env/README_ENV.md). `profile`
+    # sets the defaults of the options below; an option that is not None overrides it.
+    profile: str = "ideal"
+    """'ideal': synchronous 0.2 s steps [ours]; 'ros_gazebo': the loop the paper ran. [ROBOTIS]"""
+    compute_latency: float | None = None
+    """s from a scan to the next command (ideal 0, ros_gazebo 0.15: an estimate). [ROBOTIS loop]"""
+    latency_jitter: float | None = None
+    """Latency drawn from [C - j, C + j] each step (ideal 0, ros_gazebo 0.05). [ours]"""
+    beam_layout: str | None = None
+    """'uniform' k*15 deg (ideal) or 'gazebo' k*2pi/23 (ros_gazebo). [turtlebot3 xacro]"""
+    near_range: str | None = None
+    """True range < 0.12 m: 'clip' to 0.12 (ideal) or 'no_hit' = 3.5. [Gazebo MultiRayShape]"""
+    collision_rule: str | None = None
+    """'contact_or_range' (ideal) or 'scan': 0 < min(scan) < 0.13 (ros_gazebo). [ROBOTIS]"""
+    wheel_acceleration: float | None = None
+    """m/s^2 of rim speed at 30 Hz, 0 = unlimited (ros_gazebo 1.0). [gazebo_ros_diff_drive]"""
+    odometry: str | None = None
+    """'wheel' (ideal) or 'ground_truth_30hz', rounded to 0.01 (ros_gazebo). [ROBOTIS, xacro]"""
+    stop_on_goal: bool | None = None
+    """Stand after a goal until the next command (ros_gazebo True). [ROBOTIS setReward]"""
 
     def __post_init__(self):
         _check(self.stage in (1, 2, 3), f"stage must be one of 1, 2, 3, got {self.stage!r}")
         _check(self.time_limit > 0, f"time_limit must be > 0, got {self.time_limit!r}")
         _check(self.lidar_noise >= 0, f"lidar_noise must be >= 0, got {self.lidar_noise!r}")
+        try:
+            self.profile_options()
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
+    def profile_options(self) -> dict:
+        """The resolved values of every profile option (the profile's, then overrides)."""
+        return resolve_env_profile(
+            self.profile, **{name: getattr(self, name) for name in ENV_PROFILE_OPTIONS}
+        )
 
     def env_options(self) -> dict:
-        return {name: getattr(self, name) for name in ENV_OPTIONS}
+        """Keyword arguments of ``repro.env.load`` besides stage, seed and time_limit."""
+        options = {name: getattr(self, name) for name in ENV_OPTIONS}
+        if self.profile != "ideal":
+            options["profile"] = self.profile
+        for name in ENV_PROFILE_OPTIONS:
+            if getattr(self, name) is not None:
+                options[name] = getattr(self, name)
+        return options
 
 
 @dataclass(frozen=True)
@@ -191,7 +233,12 @@ class RunConfig:
         )
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        defaults = TaskConfig()
+        for name in PROFILE_FIELDS:
+            if d["task"][name] == getattr(defaults, name):
+                del d["task"][name]
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
