@@ -423,3 +423,25 @@ def test_gazebo_model_xml():
     assert xml != E.get_model_xml(1) and xml.count("zaxis=") == 24
     with pytest.raises(ValueError, match="beam_layout"):
         E.get_model_xml(1, "ring")
+
+
+def test_task_config_profile_fields():
+    from repro.config import ConfigError, TaskConfig, make_run_config
+
+    task = TaskConfig(profile="ros_gazebo", compute_latency=0.3)
+    assert task.env_options()["profile"] == "ros_gazebo"
+    env = E.load(task.stage, seed=0, time_limit=task.time_limit, **task.env_options())
+    assert env.task.options == task.profile_options()
+    assert env.task.compute_latency == 0.3 and env.task.beam_layout == "gazebo"
+    assert TaskConfig().env_options() == {
+        "lidar_noise": 0.01,
+        "collision_penalty": -100.0,
+        "goal_reward": 200.0,
+    }
+    for bad in ({"profile": "x"}, {"compute_latency": -1.0}, {"near_range": "inf"}):
+        with pytest.raises(ConfigError):
+            TaskConfig(**bad)
+    # Ideal configs serialise as before the profile fields existed; others carry them.
+    assert "profile" not in make_run_config("dqn").to_dict()["task"]
+    d = make_run_config("dqn", task={"profile": "ros_gazebo"}).to_dict()["task"]
+    assert d["profile"] == "ros_gazebo" and d["compute_latency"] is None
