@@ -444,4 +444,4 @@ def test_task_config_profile_fields():
     # Ideal configs serialise as before the profile fields existed; others carry them.
     assert "profile" not in make_run_config("dqn").to_dict()["task"]
     d = make_run_config("dqn", task={"profile": "ros_gazebo"}).to_dict()["task"]
-    assert d["profile"] == "ros_gazebo" and d["compute_latency"] is None
+    assert d["profile"] == "ros_gazebo" and "compute_latency" not in d
