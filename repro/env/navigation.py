@@ -2,7 +2,10 @@
 
 A Burger-sized differential-drive robot with a 24-beam LiDAR must reach goals spawned on a
 grid in a walled square arena, the testbed of Kim, Nengroo & Har, "Reinforcement Learning
-for Navigation of Mobile Robot with LiDAR". One control step is one LiDAR frame (0.2 s).
+for Navigation of Mobile Robot with LiDAR". One control step is one LiDAR frame (0.2 s) in
+the default "ideal" profile; `profile="ros_gazebo"` models the paper's asynchronous
+ROS-Gazebo loop (compute latency, Gazebo beams and ranges, ROBOTIS collision rule, 30 Hz
+acceleration limit and ground-truth odometry; see README_ENV.md).
 
 Stages: 1 walls only (the paper's testbed); 2 adds four static cylinders at (+-0.6, +-0.6);
 3 rotates those cylinders about the origin at 0.5 rad/s.
