@@ -137,8 +137,8 @@ def test_a_collision_on_the_last_step_is_terminal_not_truncated():
     for _ in range(n):
         ts = env.step(2)
     assert ts.last() and env.task.collided and ts.reward == -100.0
-    assert ts.discount == 1.0  # dm_control's step limit overrides the task's discount 0 ...
-    assert is_terminal(ts, env.task)  # ... so training asks the task, not the discount
+    assert ts.discount == 0.0  # the env keeps a collision terminal on the time-limit step
+    assert is_terminal(ts, env.task)
     # and a plain time-out is not terminal
     env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=(n - 3) * nav.CONTROL_TIMESTEP)
     ts = nav.reset_to(env, start=start, goal=(-1.0, -1.0))
