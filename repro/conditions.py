@@ -43,7 +43,7 @@ class Condition:
 
 def _profile_elements() -> dict[str, dict]:
     """Leave-one-out groups: each profile element and the ideal values that switch it off."""
-    from repro.env import PROFILES
+    from repro.schema import ENV_PROFILES as PROFILES
 
     ideal = PROFILES["ideal"]
     groups = {"latency": ("compute_latency", "latency_jitter")}

@@ -10,7 +10,7 @@
   other ``Policy`` (e.g. the ``HeadingRule`` reference) is evaluated the same way.
 - An episode ends at the first goal (success), a collision, or the time limit (50 s).
 - Success rate = successes / cases; time to goal = mean simulated time of the successful
-  cases (steps x 0.2 s).
+  cases (simulated seconds: steps x 0.2 s, latency included under the ROS-Gazebo profile).
 - Each evaluation uses a fresh evaluation env seeded with ``eval_seed``, so LiDAR noise, if
   on, is a fixed function of the case sequence and the policy.
 """
@@ -32,7 +32,7 @@ def make_cases(task: TaskConfig, n: int, seed: int) -> np.ndarray:
     random_state = np.random.RandomState(seed)
     goals, previous = [], schema.FIRST_GOAL
     for _ in range(n):
-        previous = tuple(float(v) for v in nav.sample_goal(random_state, previous, task.stage))
+        previous = tuple(float(v) for v in nav.sample_goal(random_state, previous))
         goals.append(previous)
     return np.asarray(goals, dtype=np.float64)
 
@@ -93,7 +93,7 @@ def evaluate(
                 float(np.hypot(goal[0] - start[0], goal[1] - start[1])),
                 int(ok),
                 int(outcome == "collision"),
-                steps * schema.CONTROL_TIMESTEP if ok else np.nan,
+                env.elapsed_time() if ok else np.nan,
                 steps,
             )
         )

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from repro import artifacts, runs, schema
+from repro import artifacts, runs
 from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.config import RunConfig
@@ -58,15 +58,6 @@ class SeedRun:
         self.steps = self.loss_n = 0
 
 
-def is_terminal(timestep, task) -> bool:
-    """A true terminal (no bootstrap): the episode ended by a collision.
-
-    Not ``discount == 0``: dm_control sets discount 1 whenever the step limit is reached, also
-    when the robot collides on that very step. A time-limit truncation bootstraps.
-    """
-    return bool(timestep.last() and task.collided)
-
-
 def train(
     config: RunConfig,
     seeds: list[int],
@@ -100,7 +91,9 @@ def train(
                 run.reward += ts.reward
                 run.max_q += float(max_q[k])
                 run.steps += 1
-                terminal = is_terminal(ts, run.env.task)
+                # A collision is the only true terminal (discount 0, no bootstrap); the time
+                # limit truncates (discount 1) and bootstraps.
+                terminal = ts.last() and ts.discount == 0.0
                 obs = nav.flatten_observation(ts.observation)
                 agent.observe(k, int(actions[k]), ts.reward, terminal, obs)
                 if ts.last():
@@ -167,7 +160,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
         (
             run.episode + 1,
             int(agent.env_steps[k]),
-            run.steps * schema.CONTROL_TIMESTEP,
+            run.env.elapsed_time(),  # simulated seconds, latency included
             float(run.reward),
             run.max_q / run.steps,
             int(task.goals_reached),

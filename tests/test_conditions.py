@@ -15,7 +15,7 @@ from repro.train import train
 
 
 def test_the_condition_list_is_the_one_fixed_in_advance():
-    from repro.env import PROFILES
+    from repro.schema import ENV_PROFILES as PROFILES
 
     names = [c.name for c in C.conditions()]
     assert names[:2] == ["ideal", "ros_gazebo"]

@@ -130,8 +130,6 @@ def _steps_to_wall(start):
 
 
 def test_a_collision_on_the_last_step_is_terminal_not_truncated():
-    from repro.train import is_terminal
-
     start = (1.2, 0.3, 0.0)
     n = _steps_to_wall(start)
     env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=n * nav.CONTROL_TIMESTEP)
@@ -139,14 +137,13 @@ def test_a_collision_on_the_last_step_is_terminal_not_truncated():
     for _ in range(n):
         ts = env.step(2)
     assert ts.last() and env.task.collided and ts.reward == -100.0
-    assert ts.discount == 1.0  # dm_control's step limit overrides the task's discount 0 ...
-    assert is_terminal(ts, env.task)  # ... so training asks the task, not the discount
+    assert ts.discount == 0.0  # the env keeps a collision terminal on the time-limit step
     # and a plain time-out is not terminal
     env = nav.load(1, seed=0, lidar_noise=0.0, time_limit=(n - 3) * nav.CONTROL_TIMESTEP)
     ts = nav.reset_to(env, start=start, goal=(-1.0, -1.0))
     while not ts.last():
         ts = env.step(2)
-    assert not env.task.collided and not is_terminal(ts, env.task)
+    assert not env.task.collided and ts.discount == 1.0
 
 
 def test_gym_adapter_reports_a_last_step_collision_as_terminated():
