@@ -13,6 +13,11 @@ from pathlib import Path
 
 from repro.config import METHODS, ConfigError, RunConfig, field_docs, make_run_config
 
+DESCRIPTION = (
+    "Train, evaluate and watch DQN, DQN+GRU and DQN+GRU+skip agents for LiDAR navigation, "
+    "reproduce the paper's grid and draw its figures. Bad input gets a one-line error and "
+    "exit status 2; nothing already written is touched."
+)
 RUN_DEFAULTS = RunConfig()
 RUN_DOCS = field_docs(RunConfig)
 
@@ -156,31 +161,51 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m repro", description=__doc__)
+    parser = OneLineParser(prog=_prog(), description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("train", help="train one method for some seeds (in lockstep)")
-    p.add_argument("--method", required=True, choices=list(METHODS))
-    p.add_argument("--seeds", type=parse_seeds, default=[0])
+    p.add_argument("--method", required=True, choices=list(METHODS), help="the method to train")
+    p.add_argument(
+        "--seeds", type=parse_seeds, default=[0], help="seeds, e.g. 0,1,2 or 0-4 (default 0)"
+    )
     p.add_argument("--out", default="data/runs", help="runs directory (default data/runs)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_run_args(p)
 
     p = sub.add_parser("evaluate", help="evaluate a saved checkpoint on the fixed cases")
     p.add_argument("--run", type=existing_dir, required=True, help="a run directory")
-    p.add_argument("--checkpoint", type=positive_int, required=True)
-    p.add_argument("--episodes", type=positive_int, default=100)
-    p.add_argument("--out", help="output CSV (default <run>/evaluations/eval_<ckpt>_<n>.csv)")
-    p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--checkpoint", type=positive_int, required=True, help="episodes of the checkpoint"
+    )
+    p.add_argument(
+        "--episodes", type=positive_int, default=100, help="evaluation cases (default 100)"
+    )
+    p.add_argument(
+        "--out",
+        help="output CSV (default <run>/evaluations/eval_<ckpt>_<n>.csv; for a run in the "
+        "repository's data/, a file under ~/.cache/repro/evaluations/ instead)",
+    )
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
 
     p = sub.add_parser("reproduce", help="the whole grid: methods x seeds (resumable)")
-    p.add_argument("--methods", type=parse_methods, default=list(METHODS))
+    p.add_argument(
+        "--methods",
+        type=parse_methods,
+        default=list(METHODS),
+        help=f"comma-separated methods (default {','.join(METHODS)})",
+    )
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
     seeds.add_argument("--num-seeds", type=positive_int, help="N means seeds 0..N-1")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
-    p.add_argument("--data", default="data")
-    p.add_argument("--executor", choices=["local", "slurm", "submitit-local"], default="local")
+    p.add_argument("--data", default="data", help="data directory (default data)")
+    p.add_argument(
+        "--executor",
+        choices=["local", "slurm", "submitit-local"],
+        default="local",
+        help="where the runs go: local processes (default), SLURM or submitit's local executor",
+    )
     p.add_argument("--partition", help="SLURM partition")
     p.add_argument("--time", type=positive_int, default=240, help="SLURM time limit, minutes")
     p.add_argument("--cpus", type=positive_int, default=1, help="SLURM cpus per task")
@@ -190,13 +215,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="seeds per lockstep group (default: chosen by the cost model)",
     )
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_run_args(p)
 
     p = sub.add_parser("figures", help="Fig. 6/7, success rate, trajectories, Table IV")
-    p.add_argument("--data", type=existing_dir, default="data")
-    p.add_argument("--figures", default="figures")
-    p.add_argument("--tables", default="paper_tables")
+    p.add_argument(
+        "--data", type=existing_dir, default="data", help="data directory (default data)"
+    )
+    p.add_argument("--figures", default="figures", help="figures directory (default figures)")
+    p.add_argument(
+        "--tables", default="paper_tables", help="tables directory (default paper_tables)"
+    )
     p.add_argument(
         "--report",
         type=existing_file,
@@ -206,7 +235,172 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes (default 2)")
+    _add_watch_parsers(sub)
     return parser
+
+
+def _prog() -> str:
+    """'repro' when run as the console script, else 'python -m repro'."""
+    return "repro" if Path(sys.argv[0]).name == "repro" else "python -m repro"
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def _add_watch_args(p: argparse.ArgumentParser) -> None:
+    """The options of record and view: which policy, which evaluation cases, how fast."""
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument(
+        "--run", type=existing_dir, metavar="DIR", help="a run directory (with --checkpoint)"
+    )
+    who.add_argument(
+        "--policy",
+        choices=["heading_rule"],
+        help="a reference policy instead of a run: heading_rule turns toward the goal",
+    )
+    p.add_argument(
+        "--checkpoint", type=positive_int, metavar="N", help="episodes of the run's checkpoint"
+    )
+    p.add_argument(
+        "--skip",
+        metavar="K",
+        type=positive_int,
+        default=1,
+        help="heading rule only: hold each decision this many steps (default 1)",
+    )
+    which = p.add_mutually_exclusive_group()
+    which.add_argument(
+        "--case",
+        metavar="I",
+        type=non_negative_int,
+        help="the Table IV evaluation case to play (default 0)",
+    )
+    which.add_argument(
+        "--episodes",
+        type=positive_int,
+        metavar="K",
+        help="play evaluation cases 0..K-1 one after another",
+    )
+    p.add_argument(
+        "--stage",
+        type=int,
+        metavar="S",
+        choices=[1, 2, 3],
+        help="another stage than the run's (1, 2, 3)",
+    )
+    p.add_argument(
+        "--profile",
+        metavar="P",
+        help="env profile to evaluate on (default: the run's; 'ideal' is the synchronous env)",
+    )
+    p.add_argument(
+        "--speedup",
+        metavar="X",
+        type=positive_float,
+        default=1.0,
+        help="play this many times faster than the real 5 Hz (default 1)",
+    )
+
+
+def _add_watch_parsers(sub) -> None:
+    p = sub.add_parser(
+        "record",
+        help="a GIF or MP4 of evaluation cases: top view, LiDAR rays, goal, path, text",
+    )
+    _add_watch_args(p)
+    p.add_argument("--out", required=True, metavar="FILE", help="output file, .gif or .mp4")
+    p = sub.add_parser("view", help="play evaluation cases in MuJoCo's interactive viewer")
+    _add_watch_args(p)
+
+
+def _watch_source(args):
+    from repro.record import policy_source
+
+    if args.run is not None and args.checkpoint is None:
+        raise UsageError("--run needs --checkpoint N")
+    if args.run is None and args.checkpoint is not None:
+        raise UsageError("--checkpoint goes with --run")
+    if args.run is not None and args.skip != 1:
+        raise UsageError("--skip is for --policy heading_rule; a run has its own skip")
+    cases = list(range(args.episodes)) if args.episodes else [args.case or 0]
+    source = policy_source(
+        run=args.run,
+        checkpoint=args.checkpoint,
+        policy=args.policy,
+        skip=args.skip,
+        stage=args.stage,
+        profile=args.profile,
+    )
+    return source, cases
+
+
+def _describe(frame) -> str:
+    from repro import schema
+
+    return (
+        f"case {frame.case}: {frame.outcome} after {frame.step} steps "
+        f"({frame.step * schema.CONTROL_TIMESTEP:.1f} s)"
+    )
+
+
+def cmd_record(args) -> int:
+    suffix = Path(args.out).suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise UsageError(f"--out must end in .gif or .mp4, got {args.out!r}")
+    import torch
+
+    from repro.record import BAND, VIEW, record
+
+    torch.set_num_threads(1)
+    source, cases = _watch_source(args)
+    try:
+        finals = record(source, cases, args.out, speedup=args.speedup)
+    except RuntimeError as e:
+        raise UsageError(str(e)) from None
+    frames = sum(f.step + 1 for f in finals)
+    print(
+        f"{args.out}: {source.label}, {frames} frames {VIEW}x{VIEW + BAND} at "
+        f"{5 * args.speedup:g} frames/s; " + "; ".join(_describe(f) for f in finals)
+    )
+    return 0
+
+
+def cmd_view(args) -> int:
+    from repro.record import has_display
+
+    if not has_display():
+        print(
+            f"{_prog()} view: no display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+            f"write a video instead: {_prog()} record ... --out case.gif",
+            file=sys.stderr,
+        )
+        return 2
+    import torch
+
+    from repro.record import view
+
+    torch.set_num_threads(1)
+    source, cases = _watch_source(args)
+    for frame in view(source, cases, speedup=args.speedup):
+        print(_describe(frame))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,6 +428,8 @@ def cmd_train(args) -> int:
     dirs = train(config, args.seeds, args.out, device=args.device, progress=not args.no_progress)
     for d in dirs:
         print(d)
+    for d in dirs:
+        print(training_summary(d))
     return 0
 
 
@@ -252,24 +448,77 @@ def cmd_evaluate(args) -> int:
     config, net, meta = load_checkpoint(path, device=args.device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
     results, _paths = evaluate_model(net, config, cases)
-    out = (
-        Path(args.out)
-        if args.out
-        else (args.run / "evaluations" / f"eval_{args.checkpoint}_{args.episodes}.csv")
-    )
+    out = Path(args.out) if args.out else default_evaluation_path(args)
     artifacts.atomic_write_csv(out, results)
     s = summarize(results)
     print(
         f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint}: "
         f"success rate {s['success_rate']:.2f}, "
-        f"time to goal {s['time_to_goal_s']:.2f} s, collisions {s['collision_rate']:.2f} "
-        f"over {args.episodes} cases -> {out}"
+        f"time to goal {format_time_to_goal(s['time_to_goal_s'])}, "
+        f"collisions {s['collision_rate']:.2f} over {args.episodes} cases -> {out}"
     )
     recorded = args.run / f"eval_{args.checkpoint}.csv"
     if recorded.exists() and args.episodes == config.eval_episodes:
         same = recorded.read_bytes() == out.read_bytes()
         print(f"recorded evaluation {recorded}: {'identical' if same else 'DIFFERENT'}")
     return 0
+
+
+def format_time_to_goal(seconds: float) -> str:
+    """'12.34 s', or 'n/a (no success)' when no case succeeded (the mean is NaN)."""
+    return "n/a (no success)" if seconds != seconds else f"{seconds:.2f} s"
+
+
+def _repository_data() -> Path | None:
+    """The data/ directory of the repository this package runs from (None when installed)."""
+    root = Path(__file__).resolve().parent.parent
+    data = root / "data"
+    return data if (root / "pyproject.toml").is_file() and data.is_dir() else None
+
+
+def cache_dir() -> Path:
+    """~/.cache/repro (or $XDG_CACHE_HOME/repro): outputs that are not committed data."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "repro"
+
+
+def default_evaluation_path(args) -> Path:
+    """<run>/evaluations/eval_<ckpt>_<n>.csv; for a run in the repository's committed data/,
+    the same path under ~/.cache/repro/evaluations/ so that trying it changes no data."""
+    name = f"eval_{args.checkpoint}_{args.episodes}.csv"
+    data = _repository_data()
+    run = Path(args.run).resolve()
+    if data is not None and run.is_relative_to(data):
+        return cache_dir() / "evaluations" / run.relative_to(data.parent) / name
+    return Path(args.run) / "evaluations" / name
+
+
+def training_summary(run_dir) -> str:
+    """One line from a run's episodes.csv and timing.csv: episodes, goals per episode and
+    collisions over the last 100 episodes, wall time."""
+    import csv
+
+    run_dir = Path(run_dir)
+    with open(run_dir / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    wall = float("nan")
+    timing = run_dir / "timing.csv"
+    if timing.is_file():
+        with open(timing, newline="") as f:
+            times = list(csv.DictReader(f))
+        if times:
+            wall = float(times[-1]["wall_s"])
+    last = rows[-100:]
+    goals = sum(float(r["goals_reached"]) for r in last) / max(len(last), 1)
+    collisions = sum(int(float(r["collided"])) for r in last)
+    minutes, seconds = divmod(wall, 60) if wall == wall else (float("nan"), float("nan"))
+    clock = f"{int(minutes)} min {seconds:.0f} s" if wall == wall else "n/a"
+    return (
+        f"{run_dir}: {len(rows)} episodes; last {len(last)}: {goals:.2f} goals/episode, "
+        f"{collisions} collisions; wall time {clock}"
+    )
 
 
 def cmd_reproduce(args) -> int:
@@ -326,6 +575,7 @@ COMMANDS = {
     "figures": cmd_figures,
     "smoke": cmd_smoke,
 }
+COMMANDS.update(record=cmd_record, view=cmd_view)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,0 +1,438 @@
+"""Watch a policy: Table IV evaluation cases as a GIF or MP4, or live in MuJoCo's viewer.
+
+A recorded case is the case of the evaluation (``repro.evaluate``): the same start and goal,
+the same evaluation env and seed, and the cases before it run first (unrecorded) so that
+LiDAR noise, a function of the case sequence, is the evaluation's too. The policy acts
+exactly as it does there (``reset`` at the start, then one action per 0.2 s step).
+
+Each frame is the top-down camera (``top`` in turtlebot3.xml) at 480 x 480 with, drawn on
+it, the 24 LiDAR rays as the policy observed them (noisy ranges, along each beam's site axis,
+drawn from 0.1 m out so the robot stays visible),
+the goal circle (the goal radius), the path so far and the heading, and a text band
+below: step, time, action, reward, return, goals and, on the last frame, the outcome.
+
+A case of n steps gives n + 1 frames: the start and the state after each step. Frames play
+at the real 5 Hz (0.2 s each), ``speedup`` times faster when asked. In a GIF the last frame
+of the recording is held 1.5 s longer so the outcome can be read (an MP4 has no hold).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+VIEW = 480
+"""Side of the rendered top-down view, pixels."""
+BAND = 64
+"""Height of the text band below the view (480 + 64 = 544, a multiple of 16 for MP4)."""
+CAMERA = "top"
+FINAL_HOLD_S = 1.5
+HEADING_RULE = "heading_rule"
+
+_RAY = (255, 200, 0)
+_RAY_START = 0.1  # m from the LiDAR: the rays leave the robot itself visible
+_PATH = (30, 110, 255)
+_GOAL = (230, 25, 25)
+_HEADING = (0, 200, 80)
+
+
+@dataclass
+class Frame:
+    """What one frame shows besides the picture."""
+
+    case: int
+    step: int
+    action: int | None  # the action of the step that led here (None at the start)
+    reward: float | None
+    total_reward: float
+    goals: int
+    outcome: str | None  # success, collision or timeout on a case's last frame
+    goal: tuple[float, float]
+    scan: np.ndarray  # the 24 ranges the policy observed in this state
+
+
+@dataclass
+class Source:
+    """A policy with the task and evaluation seed it is evaluated on, and a label."""
+
+    policy: object
+    task: object
+    seed: int
+    label: str
+    eval_episodes: int = 100
+
+
+def policy_source(
+    run: str | Path | None = None,
+    checkpoint: int | None = None,
+    policy: str | None = None,
+    skip: int = 1,
+    stage: int | None = None,
+    profile: str | None = None,
+) -> Source:
+    """A checkpoint's greedy policy (``run``, ``checkpoint``) or the heading rule.
+
+    ``stage`` and ``profile`` override the task the policy is evaluated on.
+    """
+    from repro.config import RunConfig
+
+    if run is not None:
+        import repro
+
+        if checkpoint is None:
+            raise ValueError("--run needs --checkpoint")
+        p = repro.load_policy(run, checkpoint)
+        config = p.config
+        label = f"{config.method} {Path(run).name}, checkpoint {checkpoint}"
+        source = Source(p, config.task, config.eval_seed, label, config.eval_episodes)
+    elif policy == HEADING_RULE:
+        from repro.agents.policy import HeadingRule
+
+        config = RunConfig()
+        label = "heading rule" + (f", skip {skip}" if skip != 1 else "")
+        source = Source(HeadingRule(skip), config.task, config.eval_seed, label)
+    else:
+        raise ValueError(f"unknown policy {policy!r}; choose --run DIR or --policy {HEADING_RULE}")
+    source.task = with_task_overrides(source.task, stage=stage, profile=profile)
+    if stage is not None:
+        source.label += f", stage {stage}"
+    if profile is not None and profile != "ideal":
+        source.label += f", profile {profile}"
+    return source
+
+
+def with_task_overrides(task, stage: int | None = None, profile: str | None = None):
+    """``task`` with another stage and/or env profile (when this env has profiles)."""
+    from repro.config import ConfigError
+
+    changes: dict = {}
+    if stage is not None:
+        changes["stage"] = stage
+    if profile is not None:
+        names = {f.name for f in dataclasses.fields(task)}
+        if "profile" in names:
+            changes["profile"] = profile
+        elif profile != "ideal":
+            raise ConfigError(
+                f"this version of repro.env has no profiles: --profile {profile!r} is not "
+                "known (only the default 'ideal' behaviour exists)"
+            )
+    if not changes:
+        return task
+    try:
+        return dataclasses.replace(task, **changes)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(str(e)) from None
+
+
+def make_env(task, seed: int):
+    """The evaluation env of ``repro.evaluate.evaluate``."""
+    from repro import env as nav
+
+    return nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
+
+
+def play(
+    source: Source,
+    cases: Sequence[int],
+    on_frame: Callable[[object, Frame], None],
+    env=None,
+) -> list[Frame]:
+    """Runs the evaluation up to the last of ``cases``; calls ``on_frame(env, frame)`` for
+    every frame of the cases in ``cases``. Returns the last frame of each recorded case.
+
+    The loop is ``repro.evaluate.evaluate``'s: every case from 0 on one fresh env, the
+    episode ending at the first goal, a collision or the time limit.
+    """
+    from repro import env as nav
+    from repro import schema
+    from repro.evaluate import make_cases
+
+    wanted = set(cases)
+    goals = make_cases(source.task, max(wanted) + 1, source.seed)
+    env = make_env(source.task, source.seed) if env is None else env
+    policy = source.policy
+    finals = []
+    for case, goal in enumerate(goals):
+        goal = (float(goal[0]), float(goal[1]))
+        show = case in wanted
+        ts = nav.reset_to(env, start=schema.START_POSE, goal=goal)
+        action = policy.reset(nav.flatten_observation(ts.observation))
+        steps, total = 0, 0.0
+        if show:
+            scan = np.array(ts.observation["lidar"])
+            on_frame(env, Frame(case, 0, None, None, 0.0, 0, None, goal, scan))
+        while True:
+            ts = env.step(action)
+            steps += 1
+            reward = float(ts.reward)
+            total += reward
+            outcome = None
+            if env.task.goals_reached > 0:
+                outcome = "success"
+            elif ts.last():
+                outcome = "collision" if env.task.collided else "timeout"
+            if show:
+                goals_reached = env.task.goals_reached
+                scan = np.array(ts.observation["lidar"])
+                frame = Frame(
+                    case, steps, action, reward, total, goals_reached, outcome, goal, scan
+                )
+                on_frame(env, frame)
+            if outcome is not None:
+                if show:
+                    finals.append(frame)
+                break
+            action = policy(nav.flatten_observation(ts.observation))
+    return finals
+
+
+# Drawing.
+def world_to_pixel(x, y, z=0.0, fovy_deg=45.0, camera_height=5.6, size=VIEW):
+    """Pixel (column, row) of world point (x, y, z) in the ``top`` camera's square image."""
+    half = (camera_height - z) * math.tan(math.radians(fovy_deg) / 2)
+    return size / 2 * (1 + x / half), size / 2 * (1 - y / half)
+
+
+class Renderer:
+    """Frames of one env: the camera picture plus the drawn overlay and text band."""
+
+    def __init__(self, env, label: str):
+        from PIL import ImageFont
+
+        self.label = label
+        physics = env.physics
+        m = physics.model
+        self.camera_id = m.name2id(CAMERA, "camera")
+        self.camera_height = float(m.cam_pos[self.camera_id][2])
+        self.fovy = float(m.cam_fovy[self.camera_id])
+        self.sites = [m.name2id(f"lidar_{k:02d}", "site") for k in range(24)]
+        try:
+            self.font = ImageFont.load_default(size=14)
+        except TypeError:  # Pillow < 10.1: the fixed bitmap font
+            self.font = ImageFont.load_default()
+        self.path: list[tuple[float, float]] = []
+
+    def _px(self, x, y, z=0.0):
+        return world_to_pixel(x, y, z, self.fovy, self.camera_height, VIEW)
+
+    def _render(self, physics, frame: Frame) -> np.ndarray:
+        """The camera picture; on a success frame with the marker at the goal just reached
+        (the task has already moved it to the next goal), restored after rendering."""
+        if frame.outcome != "success":
+            return physics.render(VIEW, VIEW, camera_id=self.camera_id)
+        import mujoco
+
+        m, d = physics.model.ptr, physics.data.ptr
+        moved = d.mocap_pos.copy()
+        d.mocap_pos[int(m.body("goal").mocapid[0]), :2] = frame.goal
+        mujoco.mj_kinematics(m, d)
+        try:
+            return physics.render(VIEW, VIEW, camera_id=self.camera_id)
+        finally:
+            d.mocap_pos[:] = moved
+            mujoco.mj_kinematics(m, d)
+
+    def frame(self, env, frame: Frame) -> np.ndarray:
+        from PIL import Image, ImageDraw
+
+        physics = env.physics
+        if frame.step == 0:
+            self.path = []
+        x, y = (float(v) for v in physics.robot_position())
+        self.path.append((x, y))
+        picture = self._render(physics, frame)
+        image = Image.new("RGB", (VIEW, VIEW + BAND), (255, 255, 255))
+        image.paste(Image.fromarray(picture), (0, 0))
+        draw = ImageDraw.Draw(image)
+
+        # LiDAR rays: from each beam's site along its direction, as far as observed.
+        data = physics.data
+        for k, site in enumerate(self.sites):
+            ox, oy, oz = data.site_xpos[site]
+            dx, dy = data.site_xmat[site].reshape(3, 3)[:2, 2]
+            r, r0 = float(frame.scan[k]), _RAY_START
+            draw.line(
+                [self._px(ox + r0 * dx, oy + r0 * dy, oz), self._px(ox + r * dx, oy + r * dy, oz)],
+                fill=_RAY,
+                width=1,
+            )
+        # Goal: a ring of the goal radius around the marker.
+        gx, gy = frame.goal
+        radius = float(getattr(env.task, "goal_radius", 0.2))
+        (x0, y0), (x1, y1) = self._px(gx - radius, gy + radius), self._px(gx + radius, gy - radius)
+        draw.ellipse([x0, y0, x1, y1], outline=_GOAL, width=2)
+        # Path so far and heading.
+        if len(self.path) > 1:
+            draw.line([self._px(px, py) for px, py in self.path], fill=_PATH, width=2)
+        yaw = physics.robot_yaw()
+        tip = (x + 0.25 * math.cos(yaw), y + 0.25 * math.sin(yaw))
+        draw.line([self._px(x, y, 0.2), self._px(*tip, 0.2)], fill=_HEADING, width=3)
+        cx, cy = self._px(x, y, 0.2)
+        draw.ellipse([cx - 4, cy - 4, cx + 4, cy + 4], outline=_HEADING, width=2)
+
+        self._text(draw, frame)
+        return np.asarray(image)
+
+    def _text(self, draw, f: Frame):
+        from repro import env as nav
+        from repro import schema
+
+        turn = "action -"
+        if f.action is not None:
+            turn = f"action {f.action} (turn {nav.ANGULAR_VELOCITIES[f.action]:+.2f} rad/s)"
+        reward = "-" if f.reward is None else f"{f.reward:+.2f}"
+        lines = [
+            f"{self.label} | case {f.case}, goal ({f.goal[0]:+.1f}, {f.goal[1]:+.1f})",
+            f"step {f.step:3d}  t {f.step * schema.CONTROL_TIMESTEP:4.1f} s  {turn}",
+            f"reward {reward}  return {f.total_reward:+.1f}  goals {f.goals}",
+        ]
+        if f.outcome is not None:
+            lines[2] += f"  -> {f.outcome.upper()} at {f.step * schema.CONTROL_TIMESTEP:.1f} s"
+        for i, line in enumerate(lines):
+            draw.text((6, VIEW + 3 + 20 * i), line, fill=(0, 0, 0), font=self.font)
+
+
+# Writing.
+def gif_palette(frames: list[np.ndarray], shades: int = 9) -> list[tuple[int, int, int]]:
+    """The overlay's colours, black and white, and ``shades`` median-cut colours of the
+    scene (first, middle and last frame): 15 colours, plus one transparent index."""
+    from PIL import Image
+
+    mosaic = np.concatenate([frames[0], frames[len(frames) // 2], frames[-1]], axis=0)
+    scene = Image.fromarray(mosaic).quantize(colors=shades, method=Image.Quantize.MEDIANCUT)
+    flat = scene.getpalette()[: 3 * shades]
+    fixed = [_RAY, _PATH, _GOAL, _HEADING, (0, 0, 0), (255, 255, 255)]
+    return fixed + [tuple(flat[i : i + 3]) for i in range(0, len(flat), 3)]
+
+
+def write_gif(path: Path, frames: list[np.ndarray], frame_s: float) -> None:
+    """A looping GIF: one 16-entry palette, no dithering, and every frame after the first
+    stores only the pixels that changed (the others transparent), which halves the size."""
+    from PIL import Image
+
+    colors = gif_palette(frames)
+    transparent = len(colors)
+    table = [c for rgb in colors for c in rgb] + [255, 0, 255]
+    table += [0] * (3 * 16 - len(table))
+    reference = Image.new("P", (1, 1))
+    reference.putpalette(table)
+    indices = [
+        np.asarray(Image.fromarray(f).quantize(palette=reference, dither=Image.Dither.NONE)).copy()
+        for f in frames
+    ]
+    images = [indices[0]]
+    for before, now in zip(indices, indices[1:], strict=False):
+        delta = now.copy()
+        delta[before == now] = transparent
+        images.append(delta)
+    paletted = []
+    for a in images:
+        im = Image.fromarray(a, "P")
+        im.putpalette(table)
+        paletted.append(im)
+    ms = max(20, int(round(frame_s * 100)) * 10)  # GIF delays are in 1/100 s
+    durations = [ms] * len(paletted)
+    durations[-1] += int(FINAL_HOLD_S * 1000)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    paletted[0].save(
+        tmp,
+        format="GIF",
+        save_all=True,
+        append_images=paletted[1:],
+        duration=durations,
+        loop=0,
+        transparency=transparent,
+        disposal=1,
+        optimize=False,
+    )
+    os.replace(tmp, path)
+
+
+def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
+    try:
+        import imageio.v2 as imageio
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError as e:
+        raise RuntimeError(
+            f"writing MP4 needs imageio and imageio-ffmpeg ({e}); write a .gif instead"
+        ) from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    with imageio.get_writer(
+        tmp, fps=fps, codec="libx264", quality=7, macro_block_size=16
+    ) as writer:
+        for f in frames:
+            writer.append_data(f)
+    os.replace(tmp, path)
+
+
+def record(
+    source: Source, cases: Sequence[int], out: str | Path, speedup: float = 1.0
+) -> list[Frame]:
+    """Writes the cases' frames to ``out`` (.gif or .mp4); returns each case's last frame."""
+    from repro import schema
+
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"output must end in .gif or .mp4, got {out.name!r}")
+    if not speedup > 0:
+        raise ValueError(f"speedup must be > 0, got {speedup!r}")
+    env = make_env(source.task, source.seed)
+    renderer = Renderer(env, source.label)
+    frames: list[np.ndarray] = []
+    finals = play(source, cases, lambda e, f: frames.append(renderer.frame(e, f)), env=env)
+    frame_s = schema.CONTROL_TIMESTEP / speedup
+    if suffix == ".gif":
+        write_gif(out, frames, frame_s)
+    else:
+        write_mp4(out, frames, 1.0 / frame_s)
+    return finals
+
+
+# The live viewer.
+def has_display() -> bool:
+    if sys.platform.startswith("linux") or "bsd" in sys.platform:
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+def view(source: Source, cases: Sequence[int], speedup: float = 1.0) -> list[Frame]:
+    """Plays the cases in MuJoCo's passive viewer at 5 Hz x ``speedup`` (LiDAR rays on)."""
+    import mujoco
+    import mujoco.viewer
+
+    from repro import schema
+
+    env = make_env(source.task, source.seed)
+    model, data = env.physics.model.ptr, env.physics.data.ptr
+    period = schema.CONTROL_TIMESTEP / speedup
+    with mujoco.viewer.launch_passive(model, data) as viewer:
+        viewer.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+        last = [time.monotonic()]
+
+        def on_frame(_env, frame: Frame):
+            if not viewer.is_running():
+                raise KeyboardInterrupt
+            viewer.sync()
+            if frame.outcome is not None:
+                print(f"case {frame.case}: {frame.outcome} after {frame.step} steps")
+            wait = period - (time.monotonic() - last[0])
+            if wait > 0:
+                time.sleep(wait)
+            last[0] = time.monotonic()
+
+        try:
+            return play(source, cases, on_frame, env=env)
+        except KeyboardInterrupt:
+            return []
