@@ -211,6 +211,9 @@ class Renderer:
         self.label = label
         physics = env.physics
         m = physics.model
+        # No multisampling (before the first render creates the GL context): half the
+        # software-rendering time, and fewer edge colours for the GIF palette. Visual only.
+        m.vis.quality.offsamples = 0
         self.camera_id = m.name2id(CAMERA, "camera")
         self.camera_height = float(m.cam_pos[self.camera_id][2])
         self.fovy = float(m.cam_fovy[self.camera_id])
