@@ -142,3 +142,85 @@ def test_real_process_exit_status():
     )
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "'x'" in proc.stderr
+
+
+# Watching, help texts, evaluate's output place, train's summary.
+
+
+def _options(parser):
+    """(command, action) for every option of the parser and of every subcommand."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                for a in sub._actions:
+                    if not isinstance(a, argparse._HelpAction):
+                        yield name, a
+        elif not isinstance(action, argparse._HelpAction):
+            yield "", action
+
+
+def test_every_option_has_a_help_text_without_rst():
+    from repro.__main__ import build_parser
+
+    parser = build_parser()
+    assert "``" not in parser.format_help() and parser.description
+    options = list(_options(parser))
+    assert {name for name, _ in options} >= {"train", "evaluate", "record", "view"}
+    for name, action in options:
+        if action.option_strings:
+            assert action.help and action.help.strip(), (name, action.option_strings)
+            assert "``" not in action.help, (name, action.option_strings)
+    for name, sub in parser._subparsers._group_actions[0].choices.items():
+        assert "``" not in sub.format_help(), name
+
+
+def test_view_without_a_display_points_to_record(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert main(["view", "--policy", "heading_rule"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no display" in err[0] and "record" in err[0]
+
+
+def test_time_to_goal_without_success_reads_n_a():
+    from repro.__main__ import format_time_to_goal
+
+    assert format_time_to_goal(float("nan")) == "n/a (no success)"
+    assert format_time_to_goal(12.345) == "12.35 s"
+
+
+def test_evaluate_of_committed_data_writes_outside_data(monkeypatch, tmp_path, capsys):
+    run = ROOT / "data" / "runs" / "dqn" / "seed0"
+    before = sorted(p.name for p in run.iterdir())
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert main(["evaluate", "--run", str(run), "--checkpoint", "3000", "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    expected = tmp_path / "repro" / "evaluations" / "data/runs/dqn/seed0" / "eval_3000_2.csv"
+    assert expected.is_file() and str(expected) in out
+    assert sorted(p.name for p in run.iterdir()) == before  # no evaluations/ in data/
+    # A run elsewhere keeps the old default, <run>/evaluations/.
+    from repro.__main__ import default_evaluation_path
+
+    args = type("Args", (), {"run": tmp_path / "mine", "checkpoint": 5, "episodes": 3})
+    assert default_evaluation_path(args) == tmp_path / "mine" / "evaluations" / "eval_5_3.csv"
+
+
+def test_train_ends_with_a_summary_per_seed(tmp_path, capsys):
+    argv = ["train", "--method", "dqn", "--seeds", "0,1", "--episodes", "2"]
+    argv += ["--checkpoints", "2", "--eval-episodes", "1", "--no-progress"]
+    assert main(argv + ["--out", str(tmp_path)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "goals/episode" in line]
+    assert len(lines) == 2
+    for seed, line in enumerate(lines):
+        assert line.startswith(str(tmp_path / "dqn" / f"seed{seed}"))
+        assert "2 episodes; last 2:" in line and "collisions" in line and "wall time" in line
+
+
+def test_summary_of_a_committed_run():
+    from repro.__main__ import training_summary
+
+    line = training_summary(ROOT / "data" / "runs" / "dqn_gru_skip" / "seed0")
+    assert "3000 episodes; last 100:" in line and " min " in line
