@@ -27,6 +27,7 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	test -x $(PY) || $(PYTHON_SYS) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.lock -r requirements-dev.lock
+	$(PY) -m pip uninstall --quiet --yes repro 2>/dev/null || true  # the old distribution name
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -84,3 +85,13 @@ lint: $(STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# README's animations: evaluation case 0 of each paper method after 3000 episodes (seed 0),
+# from the committed checkpoints, as GIFs under figures/gifs/.
+.PHONY: gifs
+GIF_METHODS ?= dqn dqn_gru dqn_gru_skip
+gifs: $(STAMP)
+	for m in $(GIF_METHODS); do \
+	  $(PY) -m repro record --run $(DATA)/runs/$$m/seed0 --checkpoint 3000 --case 0 \
+	    --out $(FIGURES)/gifs/$$m.gif || exit 1; \
+	done

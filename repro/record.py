@@ -367,7 +367,8 @@ def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
         import imageio_ffmpeg  # noqa: F401
     except ImportError as e:
         raise RuntimeError(
-            f"writing MP4 needs imageio and imageio-ffmpeg ({e}); write a .gif instead"
+            f"writing MP4 needs imageio-ffmpeg ({e}): pip install 'repro-lidar-nav[mp4]', "
+            "or write a .gif"
         ) from None
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.mp4")

@@ -1,0 +1,106 @@
+"""The wheel works outside the repository: built from a copy of the sources, installed into
+a fresh venv offline, imported from a directory outside the repository.
+
+The fresh venv reuses the packages of the venv running the tests (requirements.lock) through
+a .pth line naming its site-packages: a plain path line, so that venv's own .pth files (its
+editable install of this repository among them) are not processed and ``import repro`` can
+only find the installed wheel.
+"""
+
+import os
+import shutil
+import site
+import subprocess
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.packaging
+
+
+def run(cmd, **kwargs):
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, **kwargs)
+    assert proc.returncode == 0, f"{cmd}\n{proc.stdout}\n{proc.stderr}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("wheel")
+    # A copy of what a clean clone holds for the package: the build writes build/ and
+    # *.egg-info next to the sources, which must not land in the work tree.
+    src = tmp / "src"
+    shutil.copytree(ROOT / "repro", src / "repro", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy2(ROOT / name, src / name)
+    wheels = tmp / "wheels"
+    run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation"]
+        + ["--no-index", "-q", "-w", str(wheels), str(src)]
+    )
+    (wheel,) = wheels.glob("*.whl")
+
+    venv = tmp / "venv"
+    run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
+    python = venv / "bin" / "python"
+    purelib = run([str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"])
+    lock_site = [p for p in site.getsitepackages() if Path(p).is_dir()]
+    (Path(purelib.stdout.strip()) / "lock_packages.pth").write_text("\n".join(lock_site) + "\n")
+    run(
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "-q"]
+        + ["--no-deps", "--no-index", str(wheel)]
+    )
+    return wheel, venv, tmp
+
+
+def test_the_wheel_holds_the_package_and_its_model(installed):
+    wheel, _, _ = installed
+    assert wheel.name.startswith("repro_lidar_nav-0.1.0-")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "repro/env/turtlebot3.xml" in names and "repro/record.py" in names
+    assert not any(n.startswith(("tests/", "data/")) for n in names)
+
+
+def test_installed_package_loads_a_policy_and_records_outside_the_repository(installed):
+    _, venv, tmp = installed
+    work = tmp / "elsewhere"
+    work.mkdir()
+    script = textwrap.dedent(
+        f"""
+        from importlib.metadata import version
+        from pathlib import Path
+        import repro, repro.env
+        from repro.record import policy_source, record
+
+        assert not Path(repro.__file__).resolve().is_relative_to({str(ROOT)!r}), repro.__file__
+        assert version("repro-lidar-nav") == repro.__version__
+        env = repro.env.load()
+        assert env.reset().observation["lidar"].shape == (24,)
+        policy = repro.load_policy({str(ROOT / "data/runs/dqn/seed0")!r}, 3000)
+        assert 0 <= policy.reset(repro.env.flatten_observation(env.reset().observation)) < 5
+        finals = record(policy_source(policy="heading_rule", skip=5), [7], "rule.gif")
+        assert finals[0].outcome == "success"
+        print(repro.__file__)
+        """
+    )
+    drop = ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", "DISPLAY", "WAYLAND_DISPLAY")
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    env["HOME"] = str(tmp)
+    proc = run([str(venv / "bin" / "python"), "-c", script], cwd=work, env=env)
+    assert str(venv) in proc.stdout
+    assert (work / "rule.gif").stat().st_size > 10_000
+    # The console script.
+    proc = run([str(venv / "bin" / "repro"), "--help"], cwd=work, env=env)
+    assert proc.stdout.startswith("usage: repro ") and "record" in proc.stdout
+    proc = subprocess.run(
+        [str(venv / "bin" / "repro"), "view", "--policy", "heading_rule"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "repro record" in proc.stderr
