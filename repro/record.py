@@ -411,8 +411,14 @@ def has_display() -> bool:
     return True
 
 
-def view(source: Source, cases: Sequence[int], speedup: float = 1.0) -> list[Frame]:
-    """Plays the cases in MuJoCo's passive viewer at 5 Hz x ``speedup`` (LiDAR rays on)."""
+def view(
+    source: Source, cases: Sequence[int], speedup: float = 1.0, keep_open: bool = True
+) -> list[Frame]:
+    """Plays the cases in MuJoCo's passive viewer at 5 Hz x ``speedup``, LiDAR rays on and
+    the text of a recording in a corner. With ``keep_open`` the window stays, showing the
+    last state, until it is closed. Returns the last frame of each case played."""
+    import threading
+
     import mujoco
     import mujoco.viewer
 
@@ -421,22 +427,48 @@ def view(source: Source, cases: Sequence[int], speedup: float = 1.0) -> list[Fra
     env = make_env(source.task, source.seed)
     model, data = env.physics.model.ptr, env.physics.data.ptr
     period = schema.CONTROL_TIMESTEP / speedup
-    with mujoco.viewer.launch_passive(model, data) as viewer:
-        viewer.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+    before = set(threading.enumerate())
+    viewer = mujoco.viewer.launch_passive(model, data)
+    finals: list[Frame] = []
+    try:
+        with viewer.lock():
+            viewer.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
         last = [time.monotonic()]
 
         def on_frame(_env, frame: Frame):
             if not viewer.is_running():
                 raise KeyboardInterrupt
+            if hasattr(viewer, "set_texts"):
+                viewer.set_texts((None, None, source.label, _status(frame)))
             viewer.sync()
-            if frame.outcome is not None:
-                print(f"case {frame.case}: {frame.outcome} after {frame.step} steps")
             wait = period - (time.monotonic() - last[0])
             if wait > 0:
                 time.sleep(wait)
             last[0] = time.monotonic()
 
-        try:
-            return play(source, cases, on_frame, env=env)
-        except KeyboardInterrupt:
-            return []
+        finals = play(source, cases, on_frame, env=env)
+        if keep_open and viewer.is_running():
+            print("done; close the viewer window to exit", file=sys.stderr)
+            while viewer.is_running():
+                time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+        # The viewer renders on its own (daemon) thread: let it finish before the model
+        # and data it draws are freed, or the interpreter's exit can crash.
+        for thread in set(threading.enumerate()) - before:
+            thread.join(timeout=5)
+    return finals
+
+
+def _status(f: Frame) -> str:
+    from repro import env as nav
+
+    action = "-" if f.action is None else f"{f.action} ({nav.ANGULAR_VELOCITIES[f.action]:+.2f})"
+    reward = "-" if f.reward is None else f"{f.reward:+.2f}"
+    text = (
+        f"case {f.case}  step {f.step}  action {action}  reward {reward}  "
+        f"return {f.total_reward:+.1f}  goals {f.goals}"
+    )
+    return text + (f"  {f.outcome.upper()}" if f.outcome else "")
