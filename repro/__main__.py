@@ -171,6 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="data/runs", help="runs directory (default data/runs)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--tensorboard",
+        metavar="DIR",
+        help="also write each episode's scalars as TensorBoard logs under DIR/<method>/seed<k> "
+        "(after training, from episodes.csv; needs the optional tensorboard package)",
+    )
     _add_run_args(p)
 
     p = sub.add_parser("evaluate", help="evaluate a saved checkpoint on the fixed cases")
@@ -420,6 +426,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def cmd_train(args) -> int:
     config = make_run_config(args.method, **_run_options(args))  # validate before heavy imports
+    if getattr(args, "tensorboard", None):
+        from repro.tensorboard_log import check_available
+
+        try:
+            check_available()
+        except RuntimeError as e:
+            raise UsageError(str(e)) from None
     import torch
 
     from repro.train import train
@@ -430,6 +443,11 @@ def cmd_train(args) -> int:
         print(d)
     for d in dirs:
         print(training_summary(d))
+    if getattr(args, "tensorboard", None):
+        from repro.tensorboard_log import export_run
+
+        for d in dirs:
+            print(f"TensorBoard logs: {export_run(d, args.tensorboard)}")
     return 0
 
 

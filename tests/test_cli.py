@@ -224,3 +224,31 @@ def test_summary_of_a_committed_run():
 
     line = training_summary(ROOT / "data" / "runs" / "dqn_gru_skip" / "seed0")
     assert "3000 episodes; last 100:" in line and " min " in line
+
+
+def test_train_tensorboard_without_the_package_exits_2_before_training(
+    monkeypatch, tmp_path, capsys
+):
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # import fails
+    argv = ["train", "--method", "dqn", "--episodes", "2", "--checkpoints", "2"]
+    argv += ["--out", str(tmp_path), "--tensorboard", str(tmp_path / "tb")]
+    code, err = run_main(argv, capsys)
+    assert code == 2 and "pip install tensorboard" in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
+
+
+def test_train_tensorboard_writes_per_episode_scalars(tmp_path, capsys):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    argv = ["train", "--method", "dqn", "--episodes", "3", "--checkpoints", "3"]
+    argv += ["--eval-episodes", "1", "--no-progress", "--out", str(tmp_path / "runs")]
+    assert main(argv + ["--tensorboard", str(tmp_path / "tb")]) == 0
+    assert "TensorBoard logs:" in capsys.readouterr().out
+    events = EventAccumulator(str(tmp_path / "tb" / "dqn" / "seed0"))
+    events.Reload()
+    rewards = events.Scalars("train/total_reward")
+    assert [e.step for e in rewards] == [1, 2, 3]
+    assert {"train/mean_max_q", "train/goals_reached", "train/collided"} <= set(
+        events.Tags()["scalars"]
+    )
