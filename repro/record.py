@@ -67,7 +67,6 @@ class Source:
     task: object
     seed: int
     label: str
-    eval_episodes: int = 100
 
 
 def policy_source(
@@ -92,7 +91,7 @@ def policy_source(
         p = repro.load_policy(run, checkpoint)
         config = p.config
         label = f"{config.method} {Path(run).name}, checkpoint {checkpoint}"
-        source = Source(p, config.task, config.eval_seed, label, config.eval_episodes)
+        source = Source(p, config.task, config.eval_seed, label)
     elif policy == HEADING_RULE:
         from repro.agents.policy import HeadingRule
 
@@ -104,8 +103,8 @@ def policy_source(
     source.task = with_task_overrides(source.task, stage=stage, profile=profile)
     if stage is not None:
         source.label += f", stage {stage}"
-    if profile is not None and profile != "ideal":
-        source.label += f", profile {profile}"
+    if getattr(source.task, "profile", "ideal") != "ideal":
+        source.label += f", profile {source.task.profile}"
     return source
 
 

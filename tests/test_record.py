@@ -86,6 +86,8 @@ def test_bad_record_arguments_exit_2(tmp_path, capsys):
         (["--run", str(RUN), "--out", str(tmp_path / "a.gif")], "--checkpoint"),
         (["--policy", "heading_rule", "--out", str(tmp_path / "a.png")], ".gif or .mp4"),
         (["--policy", "heading_rule", "--checkpoint", "5", "--out", "a.gif"], "--run"),
+        # Unknown to this env, with profiles (repro.env's) or without them.
+        (["--policy", "heading_rule", "--profile", "no_such", "--out", "a.gif"], "profile"),
     ]:
         with pytest.raises(SystemExit) as exit_info:
             main(["record", *argv])
