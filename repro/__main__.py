@@ -1,4 +1,5 @@
-"""``python -m repro <command>``: train, evaluate, reproduce, figures, smoke.
+"""``python -m repro <command>`` (or ``repro``): train, evaluate, reproduce, figures, smoke,
+record, view.
 
 Bad input gets a one-line error and exit status 2 (argparse convention); nothing already
 written is touched.
@@ -321,7 +322,8 @@ def _add_watch_args(p: argparse.ArgumentParser) -> None:
         metavar="X",
         type=positive_float,
         default=1.0,
-        help="play this many times faster than the real 5 Hz (default 1)",
+        help="play this many times faster than the real 5 Hz (default 1; a GIF's frame time "
+        "is rounded to 10 ms, at least 20 ms)",
     )
 
 

@@ -325,8 +325,10 @@ def write_gif(path: Path, frames: list[np.ndarray], frame_s: float) -> None:
     transparent = len(colors)
     table = [c for rgb in colors for c in rgb] + [255, 0, 255]
     table += [0] * (3 * 16 - len(table))
+    # Quantize against the colours alone: the transparent slot repeats black (index 4),
+    # which comes first, so no picture pixel maps to it.
     reference = Image.new("P", (1, 1))
-    reference.putpalette(table)
+    reference.putpalette(table[: 3 * transparent] + [0, 0, 0] * (16 - transparent))
     indices = [
         np.asarray(Image.fromarray(f).quantize(palette=reference, dither=Image.Dither.NONE)).copy()
         for f in frames
