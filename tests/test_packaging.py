@@ -104,3 +104,29 @@ def test_installed_package_loads_a_policy_and_records_outside_the_repository(ins
         text=True,
     )
     assert proc.returncode == 2 and "repro record" in proc.stderr
+
+
+def test_the_lock_satisfies_the_compatible_ranges():
+    """pyproject.toml's ranges admit every exact pin of requirements.lock."""
+    import re
+
+    from packaging.requirements import Requirement
+
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+    def norm(name):
+        return re.sub(r"[-_.]+", "-", name).lower()
+
+    pins = {}
+    for line in (ROOT / "requirements.lock").read_text().splitlines():
+        if "==" in line and not line.startswith("#"):
+            name, pinned = line.split("==", 1)
+            pins[norm(name)] = pinned.strip()
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["name"] == "repro-lidar-nav"
+    assert project["scripts"] == {"repro": "repro.__main__:main"}
+    for text in project["dependencies"] + project["optional-dependencies"]["mp4"]:
+        req = Requirement(text)
+        assert "==" not in str(req.specifier), f"{text}: exact pins belong in the lock"
+        assert norm(req.name) in pins, f"{req.name} is not pinned in requirements.lock"
+        assert req.specifier.contains(pins[norm(req.name)]), (text, pins[norm(req.name)])
