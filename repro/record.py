@@ -429,11 +429,14 @@ def view(
     model, data = env.physics.model.ptr, env.physics.data.ptr
     period = schema.CONTROL_TIMESTEP / speedup
     before = set(threading.enumerate())
-    viewer = mujoco.viewer.launch_passive(model, data)
+    # The panels start hidden (Tab and Shift+Tab show them), the view from the top camera.
+    viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False, show_right_ui=False)
     finals: list[Frame] = []
     try:
         with viewer.lock():
             viewer.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+            viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            viewer.cam.fixedcamid = model.camera(CAMERA).id
         last = [time.monotonic()]
 
         def on_frame(_env, frame: Frame):
