@@ -57,13 +57,18 @@ def evaluate(
     cases: np.ndarray,
     seed: int,
     starts: np.ndarray | None = None,
+    env=None,
+    on_step=None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run every case with ``policy``: (results, paths) frames (EVAL_COLUMNS, PATH_COLUMNS).
 
     Case i starts at ``starts[i]`` (default: the reset pose); ``goal_distance_m`` is measured
-    from the start.
+    from the start. ``env`` must be a fresh env of ``make_env(task, seed)`` (default: one is
+    made). ``on_step(env, case, step, action, timestep, outcome)``, if given, is called after
+    every reset (step 0, action None) and step; outcome is None until the case's last step,
+    then "success", "collision" or "timeout" (``repro record`` draws its frames there).
     """
-    env = nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
+    env = make_env(task, seed) if env is None else env
     results, paths = [], []
     for case, goal in enumerate(cases):
         start = schema.START_POSE if starts is None else tuple(float(v) for v in starts[case])
@@ -72,16 +77,21 @@ def evaluate(
         steps = 0
         x, y = env.physics.robot_position()
         paths.append((case, 0, float(x), float(y)))
+        if on_step is not None:
+            on_step(env, case, 0, None, ts, None)
         while True:
             ts = env.step(action)
             steps += 1
             x, y = env.physics.robot_position()
             paths.append((case, steps, float(x), float(y)))
+            outcome = None
             if env.task.goals_reached > 0:
                 outcome = "success"
-                break
-            if ts.last():
+            elif ts.last():
                 outcome = "collision" if env.task.collided else "timeout"
+            if on_step is not None:
+                on_step(env, case, steps, action, ts, outcome)
+            if outcome is not None:
                 break
             action = policy(nav.flatten_observation(ts.observation))
         ok = outcome == "success"
@@ -101,6 +111,12 @@ def evaluate(
         pd.DataFrame(results, columns=list(schema.EVAL_COLUMNS)),
         pd.DataFrame(paths, columns=list(schema.PATH_COLUMNS)),
     )
+
+
+def make_env(task: TaskConfig, seed: int):
+    """The evaluation env: one per evaluation, seeded with the evaluation seed, so that LiDAR
+    noise is a fixed function of the cases and the policy."""
+    return nav.load(task.stage, seed=seed, time_limit=task.time_limit, **task.env_options())
 
 
 def evaluate_model(

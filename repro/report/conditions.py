@@ -224,5 +224,5 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame, seeds: pd.DataF
     ax.axvline(WEAK_RULE, color="0.8", lw=0.8, ls="--", zorder=0)
     ax.set_xlabel("success rate (100 fixed cases; dots: seeds, marker: mean)")
     ax.set_title("Conditions sweep (evaluation only): success rate per condition", fontsize=10)
-    ax.legend(loc="outside lower center", ncol=min(4, len(methods)), fontsize=8)
+    fig.legend(loc="outside lower center", ncol=min(4, len(methods)), fontsize=8)
     return fig
