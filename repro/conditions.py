@@ -8,10 +8,9 @@ the Table IV protocol's (``repro.evaluate``). Each (policy, condition) evaluatio
     <data>/conditions/<condition>/<source>/<method>/seed<k>/eval_<checkpoint>.csv  (+ .json)
 
 where ``<source>`` is the data directory the run comes from (``runs`` for the default grid,
-``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec,
-
-so a rerun only computes what is missing or stale (another condition definition, checkpoint
-or code version). The heading rule appears as the methods ``heading_rule`` (skip 1) and
+``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec, so a rerun only computes what is missing or stale (another condition definition, checkpoint
+or version of the evaluation code: the task and the protocol, ``runs.EVALUATION_PATH``).
+The heading rule appears as the methods ``heading_rule`` (skip 1) and
 ``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of other training regimes
 (``<data>/ros_gazebo/``, ...) are evaluated too, each under its own source name.
 ``repro.report.conditions`` turns the files into ``conditions.csv``/``.md`` and
@@ -118,7 +117,7 @@ class Item:
 
 
 def _spec(item: Item, eval_episodes: int) -> dict:
-    from repro.runs import CODE_VERSION
+    from repro.runs import EVALUATION_PATH, code_version
 
     spec = {
         "condition": dataclasses.asdict(item.condition),
@@ -127,7 +126,7 @@ def _spec(item: Item, eval_episodes: int) -> dict:
         "seed": item.seed,
         "checkpoint": item.checkpoint,
         "eval_episodes": eval_episodes,
-        "repro_code": CODE_VERSION,
+        "evaluation_code": code_version(EVALUATION_PATH),
     }
     if item.run is not None:
         ckpt = Path(item.run) / f"checkpoint_{item.checkpoint}.pt"

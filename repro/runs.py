@@ -54,11 +54,16 @@ def is_finished(directory: Path) -> bool:
     return (directory / artifacts.MANIFEST).exists()
 
 
-def code_version() -> str:
-    """sha256 over the training path's source files (the code a result depends on)."""
+# The subset an evaluation of a saved checkpoint depends on: the task and the protocol (the
+# conditions sweep's cache key; a test recomputes a committed sweep file to back it).
+EVALUATION_PATH = ["agents/policy.py", "env", "evaluate.py", "schema.py"]
+
+
+def code_version(entries: list[str] = TRAINING_PATH) -> str:
+    """sha256 over source files (default: the training path, the code a result depends on)."""
     root = Path(__file__).parent
     h = hashlib.sha256()
-    for entry in TRAINING_PATH:
+    for entry in entries:
         paths = sorted((root / entry).rglob("*")) if (root / entry).is_dir() else [root / entry]
         for p in paths:
             if p.is_file() and p.suffix in (".py", ".xml"):
