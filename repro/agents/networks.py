@@ -164,7 +164,9 @@ class StackedQNetwork(nn.Module):
             p[k] = state[name]
 
     @torch.no_grad()
-    def keep(self, models: list[int]) -> None:
-        """Drop every model not in ``models`` (seeds that finished leave the batch)."""
+    def select(self, models: list[int]) -> None:
+        """Keep only the models at ``models``, in that order (seeds that finished leave)."""
         for name, p in list(self.named_parameters()):
-            setattr(self, name, nn.Parameter(p.detach()[models].clone()))
+            setattr(self, name, nn.Parameter(p.detach()[models].clone(), p.requires_grad))
+
+    keep = select  # the former name, until every caller says select

@@ -28,6 +28,8 @@ class StackedRMSprop:
         """One update; ``active`` (S,) bool selects the models that take it (None = all)."""
         for p, v in zip(self.params, self.square_avg, strict=True):
             g = p.grad
+            if g is None:  # unused parameter (w_hh with a window of 1): no step, as torch
+                continue
             if active is None:
                 v.mul_(self.rho).addcmul_(g, g, value=1.0 - self.rho)
                 p.addcdiv_(g, v.sqrt().add_(self.eps), value=-self.lr)
@@ -36,6 +38,15 @@ class StackedRMSprop:
                 va.mul_(self.rho).addcmul_(ga, ga, value=1.0 - self.rho)
                 v[active] = va
                 p[active] = p[active].addcdiv(ga, va.sqrt().add_(self.eps), value=-self.lr)
+
+    @torch.no_grad()
+    def select(self, models: list[int], params) -> None:
+        """Keep only the models at ``models``: ``params`` are the network's parameters after
+        its own ``select``; the squared-gradient averages are sliced to match."""
+        self.params = list(params)
+        self.square_avg = [v[models].clone() for v in self.square_avg]
+        if [v.shape for v in self.square_avg] != [p.shape for p in self.params]:
+            raise ValueError("optimizer state does not match the selected parameters")
 
     def state_slice(self, k: int) -> list[torch.Tensor]:
         return [v[k].clone() for v in self.square_avg]

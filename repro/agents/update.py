@@ -1,0 +1,397 @@
+"""One DQN gradient step (Algorithm 1, lines 12-14) for S stacked seeds, two ways.
+
+``autograd``: the reference. Target forward, TD targets, online forward (with the caller's
+dropout masks), the taken actions' Q, per-seed MSE, ``backward()`` of the sum of the active
+seeds' losses, and a masked ``StackedRMSprop`` step. This is the code ``DQNAgent.learn`` ran
+before, unchanged, so its results are bit-identical to earlier runs.
+
+``fused``: the same step as one function: both forwards, the TD target, the loss, a
+closed-form backward through the MLP or through the H-step GRU window (batched ``bmm``), and
+the masked RMSprop update. Without autograd's graph and per-op dispatch it is a few dozen
+batched kernels; compiled with ``torch.compile`` (inductor, C++ wrapper) where a C++
+compiler exists, it is a handful of fused loops around the matrix products. Gradients equal
+autograd's to float32 rounding (tested to 1e-5 relative), not bit for bit: products are
+summed in another order. ``backend_info`` names the path, for the run manifests.
+
+Both backends: a seed with ``active`` False, or whose loss is not finite, takes no step
+(parameters and squared-gradient averages untouched, bit for bit); its loss is still
+returned (the caller reports and stops non-finite seeds). Seeds never mix.
+
+Compilation: once per process and network kind (and once more for each new number of seeds
+S after ``select``); inductor's on-disk cache lives in ``$TORCHINDUCTOR_CACHE_DIR``, default
+``~/.cache/repro/inductor``, so a warm start costs seconds. ``REPRO_COMPILE=0`` runs the
+fused function eagerly (same numbers as the compiled one to rounding, not bit for bit).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import torch
+
+from repro.agents.networks import StackedQNetwork
+from repro.agents.optim import StackedRMSprop
+
+BACKENDS = ("autograd", "fused")
+
+
+def td_targets(
+    reward: torch.Tensor, terminal: torch.Tensor, next_q_max: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Algorithm 1 line 13: y = r for a terminal next state, else r + gamma max_a' Q'(s', a').
+
+    ``terminal`` is 1 only for a collision; a time-limit truncation is 0 and bootstraps.
+    """
+    return reward + gamma * (1.0 - terminal) * next_q_max
+
+
+# -- compilation switches -------------------------------------------------------------------
+def _cpp_wrapper() -> bool:
+    return os.environ.get("REPRO_CPP_WRAPPER", "1") != "0"
+
+
+def compile_available(device: torch.device | str = "cpu") -> bool:
+    """Whether the fused step is compiled: REPRO_COMPILE is not 0 and inductor can build
+    code for ``device`` (a C++ compiler on CPU, triton on CUDA)."""
+    if os.environ.get("REPRO_COMPILE", "1") == "0":
+        return False
+    if torch.device(device).type == "cuda":
+        try:
+            import triton  # noqa: F401
+        except ImportError:
+            return False
+        return True
+    return any(shutil.which(c) for c in (os.environ.get("CXX", "g++"), "g++", "c++", "clang++"))
+
+
+def backend_info(backend: str = "fused", device: torch.device | str = "cpu") -> str:
+    """The numeric path, e.g. 'fused-compiled (inductor, cpp_wrapper) torch 2.13.0+cpu'."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "fused":
+        if compile_available(device):
+            wrapper = ", cpp_wrapper" if _cpp_wrapper() else ""
+            backend = f"fused-compiled (inductor{wrapper})"
+        else:
+            backend = "fused-eager"
+    return f"{backend} torch {torch.__version__} {torch.device(device).type}"
+
+
+def _inductor_cache() -> None:
+    if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
+        root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(root, "repro", "inductor")
+
+
+_COMPILED: dict[tuple, object] = {}
+
+
+def _compiled_step(network: str, device_type: str):
+    """The fused step compiled once per process (per network kind and device type)."""
+    key = (network, device_type, _cpp_wrapper())
+    if key not in _COMPILED:
+        _inductor_cache()
+        options = {"cpp_wrapper": True} if _cpp_wrapper() and device_type == "cpu" else {}
+        fn = _fused_step_mlp if network == "mlp" else _fused_step_gru
+        # A fresh function object per key: dynamo caches compiled code per code object.
+        _COMPILED[key] = torch.compile(
+            _clone_function(fn), backend="inductor", fullgraph=True, dynamic=False, options=options
+        )
+    return _COMPILED[key]
+
+
+def _clone_function(fn):
+    import types
+
+    return types.FunctionType(
+        fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__
+    )
+
+
+# -- the fused step: forward, closed-form backward, RMSprop ---------------------------------
+def _bt(x: torch.Tensor) -> torch.Tensor:
+    return x.transpose(1, 2)
+
+
+def _relu_back(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    return torch.where(out > 0, grad, 0.0)  # autograd's threshold_backward
+
+
+def _mlp_forward(p: dict, windows: torch.Tensor, masks: torch.Tensor | None):
+    """StackedQNetwork's MLP forward, op for op; also returns what the backward needs."""
+    x0 = windows[:, :, -1, :]
+    h1 = torch.relu(torch.baddbmm(p["b1"], x0, p["w1"]))
+    h2 = torch.relu(torch.baddbmm(p["b2"], h1, p["w2"]))
+    h2d = h2 * masks if masks is not None else h2
+    return torch.baddbmm(p["b3"], h2d, p["w3"]), (x0, h1, h2, h2d)
+
+
+def _mlp_backward(p: dict, saved, dq: torch.Tensor, masks: torch.Tensor | None) -> dict:
+    x0, h1, h2, h2d = saved
+    g = {"w3": torch.bmm(_bt(h2d), dq), "b3": dq.sum(1, keepdim=True)}
+    d = torch.bmm(dq, _bt(p["w3"]))
+    if masks is not None:
+        d = d * masks
+    d = _relu_back(d, h2)
+    g["w2"], g["b2"] = torch.bmm(_bt(h1), d), d.sum(1, keepdim=True)
+    d = _relu_back(torch.bmm(d, _bt(p["w2"])), h1)
+    g["w1"], g["b1"] = torch.bmm(_bt(x0), d), d.sum(1, keepdim=True)
+    return g
+
+
+def _gru_forward(p: dict, windows: torch.Tensor):
+    """StackedQNetwork's GRU forward, op for op; also returns what the backward needs."""
+    s, b, hist, d = windows.shape
+    h = p["w_hh"].shape[1]
+    xin = windows.reshape(s, b * hist, d)
+    x = torch.relu(torch.baddbmm(p["b_in"], xin, p["w_in"]))
+    gates_x = torch.baddbmm(p["b_ih"], x, p["w_ih"]).reshape(s, b, hist, 3 * h)
+    state = None
+    steps = []
+    for gx in gates_x.unbind(dim=2):
+        if state is None:
+            gh = p["b_hh"].expand(s, b, 3 * h)
+            state = windows.new_zeros(s, b, h)
+        else:
+            gh = torch.baddbmm(p["b_hh"], state, p["w_hh"])
+        xr, xz, xn = gx.chunk(3, dim=-1)
+        hr, hz, hn = gh.chunk(3, dim=-1)
+        r = torch.sigmoid(xr + hr)
+        z = torch.sigmoid(xz + hz)
+        n = torch.tanh(xn + r * hn)
+        steps.append((state, r, z, n, hn))
+        state = n + z * (state - n)
+    y1 = torch.relu(torch.baddbmm(p["b1"], state, p["w1"]))
+    return torch.baddbmm(p["b2"], y1, p["w2"]), (xin, x, steps, state, y1)
+
+
+def _gru_backward(p: dict, saved, dq: torch.Tensor) -> dict:
+    """Closed-form gradients of the GRU network (backpropagation through the H steps)."""
+    xin, x, steps, last, y1 = saved
+    s, b, _ = dq.shape
+    hist = len(steps)
+    g = {"w2": torch.bmm(_bt(y1), dq), "b2": dq.sum(1, keepdim=True)}
+    d = _relu_back(torch.bmm(dq, _bt(p["w2"])), y1)
+    g["w1"], g["b1"] = torch.bmm(_bt(last), d), d.sum(1, keepdim=True)
+    dh = torch.bmm(d, _bt(p["w1"]))
+    d_gx: list = [None] * hist
+    d_gh, prevs = [], []
+    for t in range(hist - 1, -1, -1):
+        prev, r, z, n, hn = steps[t]
+        # state' = n + z (prev - n)
+        dan = dh * (1.0 - z) * (1.0 - n * n)  # through n = tanh(xn + r hn)
+        dar = dan * hn * r * (1.0 - r)  # through r = sigmoid(xr + hr)
+        daz = dh * (prev - n) * z * (1.0 - z)  # through z = sigmoid(xz + hz)
+        d_gx[t] = torch.cat([dar, daz, dan], dim=-1)
+        gh_t = torch.cat([dar, daz, dan * r], dim=-1)
+        d_gh.append(gh_t)
+        if t > 0:  # gh = prev @ w_hh + b_hh (at t = 0 the zero state leaves only the bias)
+            prevs.append(prev)
+            dh = dh * z + torch.bmm(gh_t, _bt(p["w_hh"]))
+    g["b_hh"] = torch.cat(d_gh, dim=1).sum(1, keepdim=True)
+    if prevs:  # one product for the H-1 recurrent steps
+        g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), torch.cat(d_gh[: len(prevs)], dim=1))
+    dgx = torch.stack(d_gx, dim=2).reshape(s, b * hist, -1)
+    g["w_ih"], g["b_ih"] = torch.bmm(_bt(x), dgx), dgx.sum(1, keepdim=True)
+    dx = _relu_back(torch.bmm(dgx, _bt(p["w_ih"])), x)
+    g["w_in"], g["b_in"] = torch.bmm(_bt(xin), dx), dx.sum(1, keepdim=True)
+    return g
+
+
+def _loss_and_dq(q, next_q, action, reward, terminal, active, gamma):
+    """Per-seed MSE (S,) and its gradient w.r.t. Q (S, B, A) for the sum over active seeds."""
+    y = td_targets(reward, terminal, next_q.max(dim=2).values, gamma)
+    q_taken = q.gather(2, action[..., None])[..., 0]
+    diff = q_taken - y
+    per_seed = (diff**2).mean(dim=1)
+    coef = torch.where(active, 2.0 / diff.shape[1], 0.0)[:, None]
+    taken = torch.arange(q.shape[2], device=q.device) == action[..., None]
+    dq = torch.where(taken, (coef * diff)[..., None], 0.0)
+    return per_seed, dq
+
+
+def _grads_mlp(names, params, tparams, obs, action, reward, terminal, next_obs, active, masks, gm):
+    p, t = dict(zip(names, params, strict=True)), dict(zip(names, tparams, strict=True))
+    next_q, _ = _mlp_forward(t, next_obs, None)
+    q, saved = _mlp_forward(p, obs, masks)
+    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gm)
+    return per_seed, _mlp_backward(p, saved, dq, masks)
+
+
+def _grads_gru(names, params, tparams, obs, action, reward, terminal, next_obs, active, gm):
+    p, t = dict(zip(names, params, strict=True)), dict(zip(names, tparams, strict=True))
+    next_q, _ = _gru_forward(t, next_obs)
+    q, saved = _gru_forward(p, obs)
+    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gm)
+    return per_seed, _gru_backward(p, saved, dq)
+
+
+def _rmsprop(names, params, square_avg, grads: dict, step, lr, rho, eps) -> None:
+    """StackedRMSprop's formula, in place, only where ``step`` (S,) is True."""
+    for name, p, v in zip(names, params, square_avg, strict=True):
+        g = grads.get(name)
+        if g is None:  # unused parameter (w_hh with H = 1): no gradient, no step (as torch)
+            continue
+        m = step.view(-1, *([1] * (p.dim() - 1)))
+        v_new = v * rho + ((1.0 - rho) * g) * g
+        p_new = p + ((-lr) * g) / (torch.sqrt(v_new) + eps)
+        v.copy_(torch.where(m, v_new, v))
+        p.copy_(torch.where(m, p_new, p))
+
+
+def _fused_step_mlp(names, params, sq, tparams, obs, action, reward, terminal, next_obs, active,
+                    masks, gamma, lr, rho, eps):  # fmt: skip
+    per_seed, grads = _grads_mlp(
+        names, params, tparams, obs, action, reward, terminal, next_obs, active, masks, gamma
+    )
+    _rmsprop(names, params, sq, grads, active & torch.isfinite(per_seed), lr, rho, eps)
+    return per_seed
+
+
+def _fused_step_gru(names, params, sq, tparams, obs, action, reward, terminal, next_obs, active,
+                    masks, gamma, lr, rho, eps):  # fmt: skip
+    per_seed, grads = _grads_gru(
+        names, params, tparams, obs, action, reward, terminal, next_obs, active, gamma
+    )
+    _rmsprop(names, params, sq, grads, active & torch.isfinite(per_seed), lr, rho, eps)
+    return per_seed
+
+
+def _as_tensor(x, device, dtype=None) -> torch.Tensor:
+    t = torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
+    return t.to(device=device, dtype=dtype)
+
+
+# -- the public object ----------------------------------------------------------------------
+class DQNUpdate:
+    """One gradient step of ``online`` (target ``target``, optimizer ``optimizer``) per call.
+
+    ``backend`` is 'autograd' (the reference) or 'fused'. Holds no copies: it works on the
+    networks' and the optimizer's tensors in place, so ``copy_from``, ``load_model_state``
+    and ``load_state_slice`` on them take effect at the next call.
+    """
+
+    def __init__(
+        self,
+        online: StackedQNetwork,
+        target: StackedQNetwork,
+        optimizer: StackedRMSprop,
+        gamma: float,
+        backend: str = "autograd",
+    ):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.online, self.target, self.optimizer = online, target, optimizer
+        self.gamma, self.backend = float(gamma), backend
+        self.device = next(online.parameters()).device
+        self.compiled = backend == "fused" and compile_available(self.device)
+        self.info = backend_info(backend, self.device)
+
+    def select(self, indices: list[int]) -> None:
+        """Keep only the models at ``indices`` in the networks and the optimizer."""
+        indices = list(indices)
+        self.online.select(indices)
+        self.target.select(indices)
+        self.target.requires_grad_(False)
+        self.optimizer.select(indices, self.online.parameters())
+
+    def _inputs(self, obs, action, reward, terminal, next_obs, active, dropout_masks):
+        dev = self.device
+        return (
+            _as_tensor(obs, dev, torch.float32),
+            _as_tensor(action, dev, torch.int64),
+            _as_tensor(reward, dev, torch.float32),
+            _as_tensor(terminal, dev, torch.float32),
+            _as_tensor(next_obs, dev, torch.float32),
+            _as_tensor(np.asarray(active, dtype=bool), dev),
+            None if dropout_masks is None else _as_tensor(dropout_masks, dev, torch.float32),
+        )
+
+    def __call__(
+        self, obs, action, reward, terminal, next_obs, active: np.ndarray, dropout_masks=None
+    ) -> np.ndarray:
+        """One step; returns every seed's loss (S,) (float32; also for inactive seeds)."""
+        if self.backend == "autograd":
+            return self._autograd(obs, action, reward, terminal, next_obs, active, dropout_masks)
+        inputs = self._inputs(obs, action, reward, terminal, next_obs, active, dropout_masks)
+        obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks = inputs
+        names = tuple(self.online.names)
+        params = [p.detach() for p in self.online.parameters()]
+        tparams = [p.detach() for p in self.target.parameters()]
+        sq = self.optimizer.square_avg
+        opt = self.optimizer
+        hyper = (self.gamma, float(opt.lr), float(opt.rho), float(opt.eps))
+        with torch.no_grad():
+            if self.online.network == "mlp":
+                fn = _compiled_step("mlp", self.device.type) if self.compiled else _fused_step_mlp
+                per_seed = fn(names, params, sq, tparams, obs_t, action_t, reward_t, terminal_t,
+                              next_t, active_t, masks, *hyper)  # fmt: skip
+            else:
+                fn = _compiled_step("gru", self.device.type) if self.compiled else _fused_step_gru
+                per_seed = fn(names, params, sq, tparams, obs_t, action_t, reward_t, terminal_t,
+                              next_t, active_t, None, *hyper)  # fmt: skip
+        return per_seed.cpu().numpy()
+
+    def _autograd(self, obs, action, reward, terminal, next_obs, active, masks) -> np.ndarray:
+        # DQNAgent.learn's former body, unchanged (the reference numerics).
+        dev = self.device
+        ready = np.asarray(active, dtype=bool)
+        obs_t = _as_tensor(obs, dev, torch.float32)
+        next_t = _as_tensor(next_obs, dev, torch.float32)
+        with torch.no_grad():
+            next_q = self.target(next_t).max(dim=2).values
+            y = td_targets(
+                _as_tensor(reward, dev, torch.float32),
+                _as_tensor(terminal, dev, torch.float32),
+                next_q,
+                self.gamma,
+            )
+        q = self.online(obs_t, masks)
+        q_taken = q.gather(2, _as_tensor(action, dev, torch.int64)[..., None])[..., 0]
+        per_seed = ((q_taken - y) ** 2).mean(dim=1)  # MSE per seed (S,)
+        active_t = torch.from_numpy(ready).to(dev)
+        self.optimizer.zero_grad()
+        # Seeds share no parameters, so the sum's gradient is each seed's own gradient.
+        (per_seed * active_t).sum().backward()
+        losses_now = per_seed.detach().cpu().numpy()
+        bad = ready & ~np.isfinite(losses_now)
+        if bad.any():  # never apply a non-finite update; the caller stops those seeds
+            ready = ready & ~bad
+            active_t = torch.from_numpy(ready).to(dev)
+        self.optimizer.step(None if ready.all() else active_t)
+        return losses_now
+
+    def gradients(self, obs, action, reward, terminal, next_obs, active, dropout_masks=None):
+        """(per-seed losses, {name: gradient}) of this backend, without stepping (for tests).
+
+        A parameter that gets no gradient (w_hh with a window of 1) is absent.
+        """
+        inputs = self._inputs(obs, action, reward, terminal, next_obs, active, dropout_masks)
+        obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks = inputs
+        if self.backend == "autograd":
+            with torch.no_grad():
+                next_q = self.target(next_t).max(dim=2).values
+                y = td_targets(reward_t, terminal_t, next_q, self.gamma)
+            q = self.online(obs_t, masks)
+            q_taken = q.gather(2, action_t[..., None])[..., 0]
+            per_seed = ((q_taken - y) ** 2).mean(dim=1)
+            self.optimizer.zero_grad()
+            (per_seed * active_t).sum().backward()
+            grads = {
+                n: p.grad.detach().clone()
+                for n, p in self.online.named_parameters()
+                if p.grad is not None
+            }
+            self.optimizer.zero_grad()
+            return per_seed.detach(), grads
+        names = tuple(self.online.names)
+        params = [p.detach() for p in self.online.parameters()]
+        tparams = [p.detach() for p in self.target.parameters()]
+        with torch.no_grad():
+            if self.online.network == "mlp":
+                args = (obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks)
+                return _grads_mlp(names, params, tparams, *args, self.gamma)
+            args = (obs_t, action_t, reward_t, terminal_t, next_t, active_t)
+            return _grads_gru(names, params, tparams, *args, self.gamma)
