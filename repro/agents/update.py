@@ -70,13 +70,19 @@ def backend_info(backend: str = "fused", device: torch.device | str = "cpu") -> 
     """The numeric path, e.g. 'fused-compiled (inductor, cpp_wrapper) torch 2.13.0+cpu'."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return _describe(backend, backend == "fused" and compile_available(device), None, device)
+
+
+def _describe(backend: str, compiled: bool, options: dict | None, device) -> str:
+    device_type = torch.device(device).type
     if backend == "fused":
-        if compile_available(device):
-            wrapper = ", cpp_wrapper" if _cpp_wrapper() else ""
-            backend = f"fused-compiled (inductor{wrapper})"
+        if compiled:
+            options = default_compile_options(device_type) if options is None else options
+            extra = "".join(f", {k}" for k, v in sorted(options.items()) if v is True)
+            backend = f"fused-compiled (inductor{extra})"
         else:
             backend = "fused-eager"
-    return f"{backend} torch {torch.__version__} {torch.device(device).type}"
+    return f"{backend} torch {torch.__version__} {device_type}"
 
 
 def _inductor_cache() -> None:
@@ -88,12 +94,22 @@ def _inductor_cache() -> None:
 _COMPILED: dict[tuple, object] = {}
 
 
-def _compiled_step(network: str, device_type: str):
-    """The fused step compiled once per process (per network kind and device type)."""
-    key = (network, device_type, _cpp_wrapper())
+def default_compile_options(device_type: str = "cpu") -> dict:
+    """Inductor options of the fused step (measured in benchmarks/bench_update.py)."""
+    if device_type != "cpu":
+        return {}
+    options = {"cpp.use_decompose_tanh": True}  # tanh via exp: faster than Sleef's tanh
+    if _cpp_wrapper():
+        options["cpp_wrapper"] = True
+    return options
+
+
+def _compiled_step(network: str, device_type: str, options: dict | None = None):
+    """The fused step compiled once per process (per network kind, device type, options)."""
+    options = default_compile_options(device_type) if options is None else dict(options)
+    key = (network, device_type, tuple(sorted(options.items())))
     if key not in _COMPILED:
         _inductor_cache()
-        options = {"cpp_wrapper": True} if _cpp_wrapper() and device_type == "cpu" else {}
         fn = _fused_step_mlp if network == "mlp" else _fused_step_gru
         # A fresh function object per key: dynamo caches compiled code per code object.
         _COMPILED[key] = torch.compile(
@@ -119,13 +135,19 @@ def _relu_back(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
     return torch.where(out > 0, grad, 0.0)  # autograd's threshold_backward
 
 
+def _affine(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    # Not baddbmm: it first copies the broadcast bias into its output (a slow strided copy);
+    # compiled, the bias add fuses into the elementwise consumer (relu, GRU gates).
+    return torch.bmm(x, w) + b
+
+
 def _mlp_forward(p: dict, windows: torch.Tensor, masks: torch.Tensor | None):
-    """StackedQNetwork's MLP forward, op for op; also returns what the backward needs."""
+    """StackedQNetwork's MLP forward (bias added after the product), and what backward needs."""
     x0 = windows[:, :, -1, :]
-    h1 = torch.relu(torch.baddbmm(p["b1"], x0, p["w1"]))
-    h2 = torch.relu(torch.baddbmm(p["b2"], h1, p["w2"]))
+    h1 = torch.relu(_affine(x0, p["w1"], p["b1"]))
+    h2 = torch.relu(_affine(h1, p["w2"], p["b2"]))
     h2d = h2 * masks if masks is not None else h2
-    return torch.baddbmm(p["b3"], h2d, p["w3"]), (x0, h1, h2, h2d)
+    return _affine(h2d, p["w3"], p["b3"]), (x0, h1, h2, h2d)
 
 
 def _mlp_backward(p: dict, saved, dq: torch.Tensor, masks: torch.Tensor | None) -> dict:
@@ -142,12 +164,12 @@ def _mlp_backward(p: dict, saved, dq: torch.Tensor, masks: torch.Tensor | None) 
 
 
 def _gru_forward(p: dict, windows: torch.Tensor):
-    """StackedQNetwork's GRU forward, op for op; also returns what the backward needs."""
+    """StackedQNetwork's GRU forward (bias added after the product), and what backward needs."""
     s, b, hist, d = windows.shape
     h = p["w_hh"].shape[1]
     xin = windows.reshape(s, b * hist, d)
-    x = torch.relu(torch.baddbmm(p["b_in"], xin, p["w_in"]))
-    gates_x = torch.baddbmm(p["b_ih"], x, p["w_ih"]).reshape(s, b, hist, 3 * h)
+    x = torch.relu(_affine(xin, p["w_in"], p["b_in"]))
+    gates_x = _affine(x, p["w_ih"], p["b_ih"]).reshape(s, b, hist, 3 * h)
     state = None
     steps = []
     for gx in gates_x.unbind(dim=2):
@@ -155,7 +177,7 @@ def _gru_forward(p: dict, windows: torch.Tensor):
             gh = p["b_hh"].expand(s, b, 3 * h)
             state = windows.new_zeros(s, b, h)
         else:
-            gh = torch.baddbmm(p["b_hh"], state, p["w_hh"])
+            gh = _affine(state, p["w_hh"], p["b_hh"])
         xr, xz, xn = gx.chunk(3, dim=-1)
         hr, hz, hn = gh.chunk(3, dim=-1)
         r = torch.sigmoid(xr + hr)
@@ -163,8 +185,8 @@ def _gru_forward(p: dict, windows: torch.Tensor):
         n = torch.tanh(xn + r * hn)
         steps.append((state, r, z, n, hn))
         state = n + z * (state - n)
-    y1 = torch.relu(torch.baddbmm(p["b1"], state, p["w1"]))
-    return torch.baddbmm(p["b2"], y1, p["w2"]), (xin, x, steps, state, y1)
+    y1 = torch.relu(_affine(state, p["w1"], p["b1"]))
+    return _affine(y1, p["w2"], p["b2"]), (xin, x, steps, state, y1)
 
 
 def _gru_backward(p: dict, saved, dq: torch.Tensor) -> dict:
@@ -268,9 +290,11 @@ def _as_tensor(x, device, dtype=None) -> torch.Tensor:
 class DQNUpdate:
     """One gradient step of ``online`` (target ``target``, optimizer ``optimizer``) per call.
 
-    ``backend`` is 'autograd' (the reference) or 'fused'. Holds no copies: it works on the
-    networks' and the optimizer's tensors in place, so ``copy_from``, ``load_model_state``
-    and ``load_state_slice`` on them take effect at the next call.
+    ``backend`` is 'autograd' (the reference) or 'fused'; ``compile`` (None: where
+    ``compile_available``) and ``compile_options`` (inductor options, None: the defaults)
+    apply to 'fused'. ``info`` names the numeric path (for manifests). Holds no copies: it
+    works on the networks' and the optimizer's tensors in place, so ``copy_from``,
+    ``load_model_state`` and ``load_state_slice`` on them take effect at the next call.
     """
 
     def __init__(
@@ -280,14 +304,23 @@ class DQNUpdate:
         optimizer: StackedRMSprop,
         gamma: float,
         backend: str = "autograd",
+        compile_options: dict | None = None,
+        compile: bool | None = None,
     ):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.online, self.target, self.optimizer = online, target, optimizer
         self.gamma, self.backend = float(gamma), backend
         self.device = next(online.parameters()).device
-        self.compiled = backend == "fused" and compile_available(self.device)
-        self.info = backend_info(backend, self.device)
+        if compile is None:
+            compile = compile_available(self.device)
+        self.compiled = backend == "fused" and compile
+        kind = online.network
+        if self.compiled:
+            self._step = _compiled_step(kind, self.device.type, compile_options)
+        else:
+            self._step = _fused_step_mlp if kind == "mlp" else _fused_step_gru
+        self.info = _describe(backend, self.compiled, compile_options, self.device)
 
     def select(self, indices: list[int]) -> None:
         """Keep only the models at ``indices`` in the networks and the optimizer."""
@@ -324,14 +357,8 @@ class DQNUpdate:
         opt = self.optimizer
         hyper = (self.gamma, float(opt.lr), float(opt.rho), float(opt.eps))
         with torch.no_grad():
-            if self.online.network == "mlp":
-                fn = _compiled_step("mlp", self.device.type) if self.compiled else _fused_step_mlp
-                per_seed = fn(names, params, sq, tparams, obs_t, action_t, reward_t, terminal_t,
-                              next_t, active_t, masks, *hyper)  # fmt: skip
-            else:
-                fn = _compiled_step("gru", self.device.type) if self.compiled else _fused_step_gru
-                per_seed = fn(names, params, sq, tparams, obs_t, action_t, reward_t, terminal_t,
-                              next_t, active_t, None, *hyper)  # fmt: skip
+            per_seed = self._step(names, params, sq, tparams, obs_t, action_t, reward_t,
+                                  terminal_t, next_t, active_t, masks, *hyper)  # fmt: skip
         return per_seed.cpu().numpy()
 
     def _autograd(self, obs, action, reward, terminal, next_obs, active, masks) -> np.ndarray:
