@@ -195,6 +195,9 @@ def test_backend_info_names_the_path():
     assert info.startswith("fused-compiled" if compile_available() else "fused-eager")
     with pytest.raises(ValueError):
         DQNUpdate(*_nets("mlp", 1), gamma=0.99, backend="jax")
+    auto = DQNUpdate(*_nets("mlp", 1), gamma=0.99, backend="auto")
+    assert auto.backend == ("fused" if compile_available() else "autograd")
+    assert auto.info == backend_info("auto")
 
 
 _COMPILED_SCRIPT = r"""
@@ -230,24 +233,25 @@ print(json.dumps(out))
 """
 
 
-def _run_compiled() -> dict:
+def _run_compiled_twice() -> tuple[dict, dict]:
+    """The compiled script in two processes at once (each compiles, or loads the cache)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), REPRO_COMPILE="1")
-    proc = subprocess.run(
-        [sys.executable, "-c", _COMPILED_SCRIPT, str(ROOT)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    cmd = [sys.executable, "-c", _COMPILED_SCRIPT, str(ROOT)]
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        for _ in range(2)
+    ]
+    results = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-3000:]
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    return results[0], results[1]
 
 
 @pytest.mark.skipif(not compile_available(), reason="no C++ compiler for inductor")
 def test_compiled_step_matches_eager_and_is_byte_identical_across_processes():
-    """Two processes (the first may compile cold, the second loads the inductor cache)."""
-    first, second = _run_compiled(), _run_compiled()
+    first, second = _run_compiled_twice()
     for network in ("mlp", "gru"):
         assert first[network]["hash"] == second[network]["hash"], network
         assert first[network]["losses"] == second[network]["losses"]

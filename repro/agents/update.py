@@ -34,7 +34,7 @@ import torch
 from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
 
-BACKENDS = ("autograd", "fused")
+BACKENDS = ("autograd", "fused", "auto")  # auto: fused where it compiles, else autograd
 
 
 def td_targets(
@@ -68,9 +68,16 @@ def compile_available(device: torch.device | str = "cpu") -> bool:
 
 def backend_info(backend: str = "fused", device: torch.device | str = "cpu") -> str:
     """The numeric path, e.g. 'fused-compiled (inductor, cpp_wrapper) torch 2.13.0+cpu'."""
+    backend = _resolve(backend, device)
+    return _describe(backend, backend == "fused" and compile_available(device), None, device)
+
+
+def _resolve(backend: str, device) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    return _describe(backend, backend == "fused" and compile_available(device), None, device)
+    if backend == "auto":  # the fused step pays only compiled (eager it is ~0.8x autograd)
+        return "fused" if compile_available(device) else "autograd"
+    return backend
 
 
 def _describe(backend: str, compiled: bool, options: dict | None, device) -> str:
@@ -290,7 +297,8 @@ def _as_tensor(x, device, dtype=None) -> torch.Tensor:
 class DQNUpdate:
     """One gradient step of ``online`` (target ``target``, optimizer ``optimizer``) per call.
 
-    ``backend`` is 'autograd' (the reference) or 'fused'; ``compile`` (None: where
+    ``backend`` is 'autograd' (the reference), 'fused', or 'auto' (fused where
+    ``compile_available``, else autograd); ``compile`` (None: where
     ``compile_available``) and ``compile_options`` (inductor options, None: the defaults)
     apply to 'fused'. ``info`` names the numeric path (for manifests). Holds no copies: it
     works on the networks' and the optimizer's tensors in place, so ``copy_from``,
@@ -307,11 +315,10 @@ class DQNUpdate:
         compile_options: dict | None = None,
         compile: bool | None = None,
     ):
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.device = next(online.parameters()).device
+        backend = _resolve(backend, self.device)
         self.online, self.target, self.optimizer = online, target, optimizer
         self.gamma, self.backend = float(gamma), backend
-        self.device = next(online.parameters()).device
         if compile is None:
             compile = compile_available(self.device)
         self.compiled = backend == "fused" and compile
