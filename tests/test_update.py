@@ -156,6 +156,45 @@ def test_autograd_backend_reproduces_todays_learn_bit_for_bit(network, history):
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("method", ["dqn", "dqn_gru"])
+def test_autograd_backend_steps_a_dqnagent_like_its_learn(method):
+    """Same minibatches and dropout masks: DQNUpdate('autograd') on a copy of the agent
+    ends bit-identical to DQNAgent.learn (one seed not ready yet, so masked steps too)."""
+    from repro.agents.dqn import DQNAgent
+    from repro.config import METHODS
+
+    cfg = METHODS[method]
+    agent = DQNAgent(cfg, [0, 1, 2], OBS, ACTIONS)
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        agent.begin_episode(k, rng.random(OBS, dtype=np.float32))
+        for _ in range(cfg.learning_starts + (-2 if k == 1 else 5)):  # seed 1: not ready
+            agent.observe(k, int(rng.integers(5)), float(rng.random()), False, rng.random(OBS))
+    twin = copy.deepcopy(agent)
+    update = DQNUpdate(twin.online, twin.target, twin.optimizer, cfg.gamma, "autograd")
+    s, b, h = 3, cfg.batch_size, cfg.history
+    for _ in range(3):
+        expected = agent.learn()
+        ready = np.array([len(r) >= cfg.learning_starts for r in twin.replays])
+        obs = np.zeros((s, b, h, OBS), dtype=np.float32)
+        next_obs = np.zeros_like(obs)
+        action = np.zeros((s, b), dtype=np.int64)
+        reward = np.zeros((s, b), dtype=np.float32)
+        terminal = np.zeros((s, b), dtype=np.float32)
+        for k in np.flatnonzero(ready):
+            obs[k], action[k], reward[k], terminal[k], next_obs[k] = twin.replays[k].sample(
+                b, twin.rngs[k]
+            )
+        masks = twin._dropout_masks(b, ready)
+        got = update(obs, action, reward, terminal, next_obs, ready, masks)
+        assert np.array_equal(got[ready], expected[ready].astype(np.float32))
+        assert not ready.all()
+    for a, t in zip(
+        _state(agent.online, agent.optimizer), _state(twin.online, twin.optimizer), strict=True
+    ):
+        assert torch.equal(a, t)
+
+
 @pytest.mark.parametrize("backend", ["autograd", "fused"])
 @pytest.mark.parametrize("network, history", [("mlp", 1), ("gru", 4)])
 def test_inactive_and_non_finite_seeds_take_no_step(backend, network, history):
