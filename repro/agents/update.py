@@ -219,9 +219,10 @@ def _gru_backward(p: dict, saved, dq: torch.Tensor) -> dict:
         if t > 0:  # gh = prev @ w_hh + b_hh (at t = 0 the zero state leaves only the bias)
             prevs.append(prev)
             dh = dh * z + torch.bmm(gh_t, _bt(p["w_hh"]))
-    g["b_hh"] = torch.cat(d_gh, dim=1).sum(1, keepdim=True)
-    if prevs:  # one product for the H-1 recurrent steps
-        g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), torch.cat(d_gh[: len(prevs)], dim=1))
+    d_gh_all = torch.cat(d_gh, dim=1)  # steps H-1 .. 0, B rows each
+    g["b_hh"] = d_gh_all.sum(1, keepdim=True)
+    if prevs:  # one product for the H-1 recurrent steps (the first B * (H-1) rows)
+        g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), d_gh_all[:, : b * len(prevs)])
     dgx = torch.stack(d_gx, dim=2).reshape(s, b * hist, -1)
     g["w_ih"], g["b_ih"] = torch.bmm(_bt(x), dgx), dgx.sum(1, keepdim=True)
     dx = _relu_back(torch.bmm(dgx, _bt(p["w_ih"])), x)
