@@ -17,6 +17,11 @@ Both backends: a seed with ``active`` False, or whose loss is not finite, takes 
 (parameters and squared-gradient averages untouched, bit for bit); its loss is still
 returned (the caller reports and stops non-finite seeds). Seeds never mix.
 
+Measured (benchmarks/bench_update.py, 5 seeds, 2-core shared machine): the fused step is
+1.35x the autograd one for the GRU (its matrix products alone would be 2.06x; the GRU gates'
+exp/divide are most of the rest) and 2.1x for the MLP; eager it is 0.86-0.88x, so 'auto'
+takes the fused step only where it compiles.
+
 Compilation: once per process and network kind (and once more for each new number of seeds
 S after ``select``); inductor's on-disk cache lives in ``$TORCHINDUCTOR_CACHE_DIR``, default
 ``~/.cache/repro/inductor``, so a warm start costs seconds. ``REPRO_COMPILE=0`` runs the
