@@ -169,6 +169,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stage", type=int, help="the task's stage: 1 walls (default), 2, 3 obstacles")
     p.add_argument("--profile", help="the task profile: ideal (default) or ros_gazebo")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument(
+        "--update",
+        choices=["autograd", "fused", "auto"],
+        help="the gradient step: autograd (default, the reference), fused (one compiled "
+        "function, ~1.4x for the GRU, 2x for the MLP; rounds differently) or auto (fused "
+        "where it compiles); sets REPRO_UPDATE for the grid's workers",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -445,6 +452,10 @@ def cmd_view(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "update", None):
+        import os
+
+        os.environ["REPRO_UPDATE"] = args.update  # train() and the grid's workers read it
     try:
         return COMMANDS[args.command](args)
     except (ConfigError, UsageError) as e:

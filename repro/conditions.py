@@ -8,8 +8,9 @@ the Table IV protocol's (``repro.evaluate``). Each (policy, condition) evaluatio
     <data>/conditions/<condition>/<source>/<method>/seed<k>/eval_<checkpoint>.csv  (+ .json)
 
 where ``<source>`` is the data directory the run comes from (``runs`` for the default grid,
-``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec, so a rerun only computes what is missing or stale (another condition definition, checkpoint
-or version of the evaluation code: the task and the protocol, ``runs.EVALUATION_PATH``).
+``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec, so a rerun
+only computes what is missing or stale (another condition definition, checkpoint or version
+of the evaluation code: the task and the protocol, ``runs.EVALUATION_PATH``).
 The heading rule appears as the methods ``heading_rule`` (skip 1) and
 ``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of other training regimes
 (``<data>/ros_gazebo/``, ...) are evaluated too, each under its own source name.

@@ -149,8 +149,12 @@ def write_evaluation(directory: Path, episode: int, results, paths) -> None:
     artifacts.atomic_write_csv(directory / f"paths_{episode}.csv", paths)
 
 
-def finish(directory: Path, config: RunConfig, seed: int, rows: list, timing: list) -> None:
-    """Final logs, then the manifest (the run counts as finished), then no snapshot."""
+def finish(
+    directory: Path, config: RunConfig, seed: int, rows: list, timing: list, update: str
+) -> None:
+    """Final logs, then the manifest (the run counts as finished), then no snapshot.
+
+    ``update`` names the gradient step's implementation (``DQNUpdate.info``)."""
     write_logs(directory, rows, timing)
     names = ["episodes.csv"] + [
         f"{kind}_{c}.{ext}"
@@ -164,7 +168,7 @@ def finish(directory: Path, config: RunConfig, seed: int, rows: list, timing: li
         method=config.method,
         seed=seed,
         config=config.to_dict(),
-        versions=versions(),
+        versions={**versions(), "update": update},
         episodes=len(rows),
         wall_s=timing[-1][1],
     )

@@ -12,6 +12,7 @@ at its own episode boundaries. The numbers in comments are Algorithm 1's lines
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -65,18 +66,25 @@ def train(
     device: str = "cpu",
     progress: bool = True,
     on_episode=None,
+    update: str | None = None,
 ) -> list[Path]:
     """Train (or resume, or skip) ``config.method`` for ``seeds``; return the run dirs.
 
     ``progress`` shows a tqdm bar; ``on_episode(method, seed, episode)``, if given, is
-    called after every episode (the grid's progress display).
+    called after every episode (the grid's progress display). ``update`` is the gradient
+    step's implementation (``repro.agents.update``: "autograd", the default, or "fused" /
+    "auto"; default from ``$REPRO_UPDATE``, which the grid's workers inherit); the manifest
+    records it, since the two round differently.
     """
+    update = update or os.environ.get("REPRO_UPDATE", "autograd")
     dirs = [runs.run_dir(out, config.method, s) for s in seeds]
     todo = [(s, d) for s, d in zip(seeds, dirs, strict=True) if not runs.is_finished(d)]
     if not todo:
         return dirs
     # 1-2: replay memories and Q-networks, one per seed.
-    agent = DQNAgent(config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device)
+    agent = DQNAgent(
+        config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device, update
+    )
     batch = [_start_run(config, agent, k, seed, d) for k, (seed, d) in enumerate(todo)]
     cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
     bar = _progress_bar(config, batch, progress)
@@ -118,7 +126,7 @@ def train(
                 if on_episode is not None:
                     on_episode(config.method, run.seed, run.episode)
                 if run.episode >= config.episodes:
-                    runs.finish(run.dir, config, run.seed, run.rows, run.timing)
+                    runs.finish(run.dir, config, run.seed, run.rows, run.timing, agent.update.info)
                     leaving.add(k)
                 else:
                     agent.begin_episode(k, nav.flatten_observation(run.env.reset().observation))
@@ -175,7 +183,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     if run.episode in config.checkpoints:
         path = run.dir / f"checkpoint_{run.episode}.pt"
         runs.save_checkpoint(path, agent.online, k, config, run.seed, run.episode)
-        results, paths = evaluate_model(agent.online.select([k]), config, cases)
+        results, paths = evaluate_model(agent.online.copy_models([k]), config, cases)
         runs.write_evaluation(run.dir, run.episode, results, paths)
     if run.episode % config.snapshot_every == 0 and run.episode < config.episodes:
         runs.write_logs(run.dir, run.rows, run.timing)

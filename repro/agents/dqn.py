@@ -35,6 +35,7 @@ from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
 from repro.agents.policy import History, skip_or_decide
 from repro.agents.replay import ReplayMemory
+from repro.agents.update import DQNUpdate, td_targets  # noqa: F401 (td_targets: re-exported)
 from repro.config import AgentConfig
 
 AGENT_STREAM = 1  # SeedSequence stream ids: each consumer of a seed gets its own stream
@@ -49,16 +50,6 @@ def seed_streams(seed: int, stream: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([seed, stream])
 
 
-def td_targets(
-    reward: torch.Tensor, terminal: torch.Tensor, next_q_max: torch.Tensor, gamma: float
-) -> torch.Tensor:
-    """Algorithm 1 line 13: y = r for a terminal next state, else r + gamma max_a' Q'(s', a').
-
-    ``terminal`` is 1 only for a collision; a time-limit truncation is 0 and bootstraps.
-    """
-    return reward + gamma * (1.0 - terminal) * next_q_max
-
-
 class DQNAgent:
     """Algorithm 1 for a list of seeds trained in lockstep."""
 
@@ -69,6 +60,7 @@ class DQNAgent:
         obs_dim: int,
         num_actions: int,
         device: str = "cpu",
+        update_backend: str = "autograd",
     ):
         self.config, self.seeds = config, list(seeds)
         self.obs_dim, self.num_actions = obs_dim, num_actions
@@ -85,6 +77,11 @@ class DQNAgent:
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self.optimizer = StackedRMSprop(
             self.online.parameters(), config.learning_rate, config.rmsprop_rho, config.rmsprop_eps
+        )
+        # Lines 12-14 (the gradient step): "autograd" (the reference, bit-identical to the
+        # committed runs) or "fused" / "auto" (one compiled function; repro.agents.update).
+        self.update = DQNUpdate(
+            self.online, self.target, self.optimizer, config.gamma, update_backend
         )
         self.replays = [
             ReplayMemory(config.replay_capacity, obs_dim, config.history) for _ in range(s)
@@ -170,32 +167,12 @@ class DQNAgent:
             batch = self.replays[k].sample(b, self.rngs[k])
             obs[k], action[k], reward[k] = batch.obs, batch.action, batch.reward
             terminal[k], next_obs[k] = batch.terminal, batch.next_obs
-        dev = self.device
-        obs_t, next_t = torch.from_numpy(obs).to(dev), torch.from_numpy(next_obs).to(dev)
         masks = self._dropout_masks(b, ready)
-        with torch.no_grad():
-            next_q = self.target(next_t).max(dim=2).values
-            y = td_targets(
-                torch.from_numpy(reward).to(dev),
-                torch.from_numpy(terminal).to(dev),
-                next_q,
-                cfg.gamma,
-            )
-        q = self.online(obs_t, masks)
-        q_taken = q.gather(2, torch.from_numpy(action).to(dev)[..., None])[..., 0]
-        per_seed = ((q_taken - y) ** 2).mean(dim=1)  # MSE per seed (S,)
-        active = torch.from_numpy(ready).to(dev)
-        self.optimizer.zero_grad()
-        # Seeds share no parameters, so the sum's gradient is each seed's own gradient.
-        (per_seed * active).sum().backward()
-        losses_now = per_seed.detach().cpu().numpy()
+        losses_now = self.update(obs, action, reward, terminal, next_obs, ready, masks)
         bad = ready & ~np.isfinite(losses_now)
-        if bad.any():  # never apply a non-finite update; the caller stops those seeds
-            for k in np.flatnonzero(bad):
-                self.failed.setdefault(int(k), "non-finite loss")
-            ready = ready & ~bad
-            active = torch.from_numpy(ready).to(dev)
-        self.optimizer.step(None if ready.all() else active)
+        for k in np.flatnonzero(bad):  # no step was applied to them; the caller stops them
+            self.failed.setdefault(int(k), "non-finite loss")
+        ready = ready & ~bad
         self.updates[ready] += 1
         losses[ready] = losses_now[ready]
         return losses
@@ -219,11 +196,7 @@ class DQNAgent:
     def drop(self, leaving: list[int]) -> None:
         """The seeds at batch indices ``leaving`` (finished or failed) leave the batch."""
         indices = [k for k in range(len(self.seeds)) if k not in set(leaving)]
-        self.online = self.online.select(indices)
-        self.target = self.target.select(indices)
-        old = self.optimizer
-        self.optimizer = StackedRMSprop(self.online.parameters(), old.lr, old.rho, old.eps)
-        self.optimizer.square_avg = [v[indices].clone() for v in old.square_avg]
+        self.update.select(indices)  # the networks and the optimizer state
         for name in ("seeds", "rngs", "torch_gens", "replays", "histories"):
             setattr(self, name, [getattr(self, name)[i] for i in indices])
         for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):

@@ -170,12 +170,15 @@ class StackedQNetwork(nn.Module):
             p[k] = state[name]
 
     @torch.no_grad()
-    def select(self, models: list[int]) -> StackedQNetwork:
-        """A new network of only the models at ``models`` (a copy; ``self`` is unchanged).
+    def select(self, models: list[int]) -> None:
+        """Keep only the models at ``models``, in that order (seeds that finished leave)."""
+        for name, p in list(self.named_parameters()):
+            setattr(self, name, nn.Parameter(p.detach()[models].clone(), p.requires_grad))
 
-        ``select([k])`` is seed k's network on its own, e.g. for its evaluation.
-        """
+    @torch.no_grad()
+    def copy_models(self, models: list[int]) -> StackedQNetwork:
+        """A new network of the models at ``models`` (``self`` is unchanged);
+        ``copy_models([k])`` is seed k's network on its own, e.g. for its evaluation."""
         new = copy.deepcopy(self)
-        for name, p in self.named_parameters():
-            setattr(new, name, nn.Parameter(p.detach()[models].clone(), p.requires_grad))
+        new.select(models)
         return new
