@@ -18,31 +18,32 @@ import pandas as pd
 import pytest
 import torch
 
-from benchmarks.conftest import NOTES, RESULTS
+from benchmarks.conftest import FINAL, NOTES, RESULTS
 from repro.config import METHODS, make_run_config
 from repro.grid import FIXED_MS, PER_SEED_MS, Job, _schedule
+from repro.schema import PAPER_METHODS
 from repro.train import train
 
 EPISODES = 6
 _PER_STEP_MS: dict[tuple[str, int], float] = {}
 
 
-def _train_rate(method: str, seeds: list[int]) -> float:
+def _train_rate(method: str, seeds: list[int], update: str = "autograd", episodes=EPISODES):
     """Seed-steps per second of a short real training run."""
     torch.set_num_threads(1)
     cfg = make_run_config(
-        method, episodes=EPISODES, checkpoints=(EPISODES,), eval_episodes=1, snapshot_every=1000
+        method, episodes=episodes, checkpoints=(episodes,), eval_episodes=1, snapshot_every=1000
     )
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        dirs = train(cfg, seeds, out, progress=False)
+        dirs = train(cfg, seeds, out, progress=False, update=update)
         elapsed = time.perf_counter() - start
         steps = sum(int(pd.read_csv(d / "episodes.csv")["env_steps"].iloc[-1]) for d in dirs)
     return steps / elapsed
 
 
 @pytest.mark.parametrize("n_seeds", [1, 5])
-@pytest.mark.parametrize("method", list(METHODS))
+@pytest.mark.parametrize("method", PAPER_METHODS)
 def test_training_throughput(benchmark, method, n_seeds):
     seeds = list(range(n_seeds))
     rate = benchmark.pedantic(_train_rate, args=(method, seeds), rounds=1, iterations=1)
@@ -93,25 +94,54 @@ def test_sb3_dqn_same_settings(benchmark):
     RESULTS["Stable-Baselines3 DQN, 1 seed"] = rate
 
 
+_STEP_SPEEDUP: dict[str, float] = {}  # method -> training step speedup of update="auto"
+
+
+@pytest.mark.parametrize("method", ["dqn_gru", "dqn"])
+def test_training_step_speedup(benchmark, method):
+    """The whole training step with the fused, compiled update ("auto") against the autograd
+    reference, 5 seeds in lockstep, interleaved in one process (after a compile warm-up)."""
+    seeds = list(range(5))
+    _train_rate(method, seeds, "auto", episodes=1)  # compile (or load the cache) first
+
+    def rounds():
+        ref, new = [], []
+        for _ in range(2):
+            ref.append(_train_rate(method, seeds, "autograd"))
+            new.append(_train_rate(method, seeds, "auto"))
+        return max(new) / max(ref)  # best round of each, as every figure here
+
+    ratio = benchmark.pedantic(rounds, rounds=1, iterations=1)
+    _STEP_SPEEDUP[method] = ratio
+    if method == "dqn_gru":
+        FINAL.insert(0, f"training step speedup vs reference (dqn_gru, 5 seeds): {ratio:.2f}x")
+    else:
+        NOTES.append(f"training step speedup vs reference (dqn, 5 seeds): {ratio:.2f}x")
+    _STEP_SPEEDUP["dqn_gru_skip"] = _STEP_SPEEDUP.get("dqn_gru", 1.0)
+
+
 def test_projection():
     if "train dqn, 1 seed" in RESULTS and "Stable-Baselines3 DQN, 1 seed" in RESULTS:
         ratio = RESULTS["train dqn, 1 seed"] / RESULTS["Stable-Baselines3 DQN, 1 seed"]
         NOTES.append(f"repro dqn / Stable-Baselines3 DQN (1 seed, same settings): {ratio:.2f}x")
-    if not all((m, 5) in _PER_STEP_MS for m in METHODS):
+    if not all((m, 5) in _PER_STEP_MS for m in PAPER_METHODS):
         pytest.skip("needs the 5-seed throughput figures")
     # Default grid: 3 methods x 5 seeds x 3000 episodes; a trained agent rarely collides, so
     # episodes run to the 250-step limit: bound the work by 3000 x 250 env steps per run.
     steps_per_run = 3000 * 250
-    jobs = [Job(make_run_config(m), tuple(range(5))) for m in METHODS]
-    measured = {m: _PER_STEP_MS[(m, 5)] for m in METHODS}
+    jobs = [Job(make_run_config(m), tuple(range(5))) for m in PAPER_METHODS]
+    # with the faster (fused) step where it was measured, scaled by its measured speedup
+    measured = {m: _PER_STEP_MS[(m, 5)] / _STEP_SPEEDUP.get(m, 1.0) for m in PAPER_METHODS}
     loads = sorted((measured[j.config.method] for j in jobs), reverse=True)
     workers = [0.0, 0.0]
     for load in loads:
         workers[workers.index(min(workers))] += load
     hours = max(workers) * steps_per_run / 1000 / 3600
     NOTES.append(
-        f"projected default grid (<= 750k steps per run, 5-seed groups, 2 cores): <= {hours:.2f} h"
+        f"projected default grid (<= 750k steps per run, 5-seed groups, 2 cores, "
+        f"update {'auto' if _STEP_SPEEDUP else 'autograd'}): <= {hours:.2f} h"
     )
+    FINAL.append(f"grid projection: {hours:.2f} h")
     model = _schedule(jobs, 2) * steps_per_run / 1000 / 3600
     NOTES.append(
         f"(grid cost model FIXED_MS={FIXED_MS} PER_SEED_MS={PER_SEED_MS}: "

@@ -6,6 +6,7 @@ between them are meaningful on a noisy shared machine; absolute values vary +-30
 
 RESULTS: dict[str, float] = {}  # name -> steps/s
 NOTES: list[str] = []
+FINAL: list[str] = []  # the closing lines, in this order: update, training step, projection
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -18,3 +19,6 @@ def pytest_terminal_summary(terminalreporter):
         tr.write_line(f"{key:<{width}}  {value:>10,.0f}")
     for note in NOTES:
         tr.write_line(note)
+    gru_update = [n for n in NOTES if n.startswith("gru update speedup")]
+    for line in gru_update + FINAL:
+        tr.write_line(line)
