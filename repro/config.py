@@ -41,13 +41,13 @@ class TaskConfig:
 
     stage: int = 1
     """1 = walls only (the paper's testbed); 2 = four static cylinders (extension). [paper]"""
-    time_limit: float = 50.0
+    time_limit: float = schema.TIME_LIMIT
     """Episode time limit in simulated seconds: 50 s = 250 control steps of 0.2 s. [paper]"""
-    lidar_noise: float = 0.01
+    lidar_noise: float = schema.TASK_DEFAULTS["lidar_noise"]
     """Gaussian range noise sigma in m (Gazebo LDS-01 model: 0.01). [ROBOTIS]"""
-    collision_penalty: float = -100.0
+    collision_penalty: float = schema.TASK_DEFAULTS["collision_penalty"]
     """Reward of a collision; the episode ends with discount 0. [paper; ROBOTIS used -200]"""
-    goal_reward: float = 200.0
+    goal_reward: float = schema.TASK_DEFAULTS["goal_reward"]
     """Reward for reaching the goal; a new goal is spawned and the episode goes on. [ROBOTIS]"""
     # The ROS-Gazebo loop (reference facts section 7; repro/env/README_ENV.md). `profile`
     # sets the defaults of the options below; an option that is not None overrides it.

@@ -13,6 +13,21 @@ CONTROL_TIMESTEP = 0.2
 """Seconds of simulated time per control step: one 5 Hz LiDAR frame. [ROBOTIS]"""
 ARENA_HALF_WIDTH = 1.85
 """Free space inside the walls is [-1.85, 1.85]^2 (m). [ROBOTIS stage 1 world]"""
+TIME_LIMIT = 50.0
+"""Episode time limit in simulated seconds: 50 s = 250 control steps. [paper]"""
+TASK_DEFAULTS = {
+    # Gaussian range noise (m) of the Gazebo LDS-01 model the paper trained with.
+    "lidar_noise": 0.01,
+    # The paper's text; the ROBOTIS code used -200.
+    "collision_penalty": -100.0,
+    "goal_reward": 200.0,
+    # Goal reached when the true distance is below this (m).
+    "goal_radius": 0.20,
+    # Collision when the smallest beam is below this (m); see the collision_rule option.
+    "collision_range": 0.13,
+}
+"""The env's task options and their defaults (``repro.env.load`` keywords; ``TaskConfig``
+takes its defaults from here)."""
 START_POSE = (0.0, 0.0, 0.0)
 """Reset pose (x, y, yaw) of every episode, as the original."""
 FIRST_GOAL = (0.6, 0.0)

@@ -36,6 +36,8 @@ from repro.schema import (
     ENV_PROFILE_OPTIONS,
     FIRST_GOAL,
     START_POSE,
+    TASK_DEFAULTS,
+    TIME_LIMIT,
     resolve_env_profile,
 )
 
@@ -47,7 +49,7 @@ PHYSICS_TIMESTEP = 0.01
 # gazebo_ros_diff_drive's updateRate (turtlebot3_burger.gazebo.xacro): the wheel-acceleration
 # limit and the ground-truth /odom act at this rate (on the 0.01 s physics grid, see below).
 DIFF_DRIVE_RATE = 30
-DEFAULT_TIME_LIMIT = 50.0
+DEFAULT_TIME_LIMIT = TIME_LIMIT
 
 # Robot (TurtleBot3 Burger) and action set.
 WHEEL_RADIUS = 0.033
@@ -81,17 +83,7 @@ OBSTACLE_RADIUS = 0.15
 OBSTACLE_ANGULAR_VELOCITY = 0.5  # stage 3, rad/s about the origin
 STAGES = (1, 2, 3)
 
-DEFAULT_TASK_OPTIONS = {
-    # Gaussian range noise (m) of the Gazebo LDS-01 model the paper trained with.
-    "lidar_noise": 0.01,
-    # The paper's text; the ROBOTIS code used -200.
-    "collision_penalty": -100.0,
-    "goal_reward": 200.0,
-    # Goal reached when the true distance is below this (m).
-    "goal_radius": 0.20,
-    # Collision when the smallest beam is below this (m); see the collision_rule option.
-    "collision_range": 0.13,
-}
+DEFAULT_TASK_OPTIONS = TASK_DEFAULTS
 PROFILE_OPTIONS = ENV_PROFILE_OPTIONS
 """Options set by `profile` (defaults in `repro.schema.ENV_PROFILES`, sources in README)."""
 
