@@ -68,3 +68,21 @@ def test_heading_rule_solves_the_ideal_task_from_the_origin():
     assert (
         slow.loc[slow["success"] == 1, "time_to_goal_s"].mean() > results["time_to_goal_s"].mean()
     )
+
+
+def test_stable_baselines3_tools_work_on_the_registered_env_and_a_policy():
+    # The bench extra's tools: SB3's evaluate_policy drives a gym env with our Policy, and a
+    # 1,000-step PPO run trains on the registered id.
+    sb3 = pytest.importorskip("stable_baselines3")
+    import gymnasium
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    import repro.env  # noqa: F401 (registers the ids)
+
+    env = gymnasium.make("repro/NavStage1-v0", profile="ros_gazebo")
+    assert env.metadata["render_fps"] == 5
+    mean, _ = evaluate_policy(HeadingRule(), env, n_eval_episodes=2, deterministic=True)
+    assert mean > 0  # the rule reaches goals (+200 each) within the episode
+    model = sb3.PPO("MlpPolicy", gymnasium.make("repro/NavStage1-v0"), n_steps=256, seed=0)
+    model.learn(total_timesteps=1000)
+    assert model.num_timesteps >= 1000

@@ -88,7 +88,7 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         atomic_write_text(
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
-    make_figures(ds, table, per_seed, Path(figures_dir))
+    make_figures(ds, table, per_seed, Path(figures_dir), references)
     if conditions.has_conditions(data_dir):
         from repro.report.figures import save_figure
 

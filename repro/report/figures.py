@@ -137,10 +137,16 @@ def curve_figure(ds: Dataset, column: str, ylabel: str, title: str, methods=None
     return fig
 
 
-def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame):
+def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, references=None):
     """Success rate and time to goal vs training episodes: mean over seeds with 95% bootstrap
-    CI bars, per-seed dots, and the paper's Table IV values (dashed, hollow markers)."""
+    CI bars, per-seed dots, the paper's Table IV values (dashed, hollow markers), and the
+    heading rule's values as horizontal reference lines (``references``, not learned)."""
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+    for r in [] if references is None else references.itertuples(index=False):
+        style = {"color": "0.25", "lw": 1, "ls": ":" if "skip" in r.method else "-."}
+        ax_s.axhline(100 * r.success_rate, label=method_label(r.method), **style)
+        if np.isfinite(r.time_to_goal_s):
+            ax_t.axhline(r.time_to_goal_s, **style)
     methods = [m for m in ds.methods if m in table["method"].values]
     span = (max(ds.checkpoints) - min(ds.checkpoints)) if ds.checkpoints else 0
     step = 0.012 * span if span else 0.05  # spread methods so bars do not overlap
@@ -316,7 +322,7 @@ def trajectory_figure(ds: Dataset):
 
 
 def make_figures(
-    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, figures_dir: Path
+    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, figures_dir: Path, references=None
 ) -> list[Path]:
     figures_dir = Path(figures_dir)
     written: list[Path] = []
@@ -338,7 +344,7 @@ def make_figures(
                 "Fig. 7: max Q-value per episode",
             ),
         ),
-        ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed)),
+        ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed, references)),
         ("trajectories", ("png",), lambda: trajectory_figure(ds)),
     ]
     ablations = ablation_methods(ds)
