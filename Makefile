@@ -26,7 +26,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce ablations conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce ablations screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -50,6 +50,24 @@ reproduce: $(STAMP)
 ABLATIONS ?= dqn_nodrop,dqn_stack,dqn_skip
 ablations: $(STAMP)
 	$(MAKE) reproduce METHODS=$(ABLATIONS)
+
+# The second reproduction's obstacle stages (issue 17). The screen (exploratory): the paper's
+# methods in the ROS-Gazebo loop on stages 2 and 3, seeds 100-102, 500 episodes; make figures
+# writes paper_tables/screen.{md,json} with the stage its fixed rule chooses. make obstacles
+# then trains every method (paper + ablations) on that stage into data/ros_gazebo_stage<N>.
+SCREEN_SEEDS ?= 100-102
+screen: $(STAMP)
+	for s in 2 3; do \
+	  $(PY) -m repro reproduce --methods $(METHODS) --seeds $(SCREEN_SEEDS) --checkpoints 500 \
+	    --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo --stage $$s \
+	    --data $(DATA)/screen/ros_gazebo_stage$$s || exit 1; \
+	done
+	$(MAKE) figures
+
+obstacles: $(STAMP)
+	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
+	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
+	  STAGE=$$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 
 # Evaluation only: every finished run (at its last checkpoint) and the heading rule under the
 # fixed list of conditions (repro/conditions.py); cached, so a rerun adds only what is missing.

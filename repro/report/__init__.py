@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import conditions, stats, sweep
+from repro.report import conditions, screen, stats, sweep
 from repro.report.claims import (
     attribution_markdown,
     attribution_table,
@@ -25,7 +25,7 @@ from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_
 __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
-NOT_REGIMES = ("runs", "conditions", "supplementary")
+NOT_REGIMES = ("runs", "conditions", "supplementary", "screen")
 
 
 def regime_dirs(data_dir) -> list[Path]:
@@ -89,6 +89,8 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
     make_figures(ds, table, per_seed, Path(figures_dir), references)
+    if screen.has_screen(data_dir):
+        screen.write_screen(data_dir, tables_dir, atomic_write_text)
     if conditions.has_conditions(data_dir):
         from repro.report.figures import save_figure
 
