@@ -82,6 +82,8 @@ def parse_methods(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(
             f"unknown method(s) {unknown or text!r}; choose from {', '.join(METHODS)}"
         )
+    if len(set(methods)) != len(methods):
+        raise argparse.ArgumentTypeError(f"invalid methods {text!r}: methods must be distinct")
     return methods
 
 
@@ -118,6 +120,11 @@ def _run_options(args) -> dict:
     Without --episodes, training runs to the last checkpoint.
     """
     options = read_config_file(getattr(args, "config", None))
+    if "method" in options:
+        raise UsageError(
+            f"config file {args.config!r}: 'method' is chosen with --method/--methods, "
+            "not in the file"
+        )
     for name in ("checkpoints", "eval_episodes", "snapshot_every", "episodes"):
         value = getattr(args, name, None)
         if value is not None:
@@ -153,6 +160,27 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
         help='JSON file of run-config overrides (e.g. {"agent": {"target_update": "per_episode"}})',
     )
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument(
+        "--force-restart",
+        action="store_true",
+        help="a run on disk of another config or code version is moved aside "
+        "(to seed<k>.old-<timestamp>, never deleted) and trained again",
+    )
+
+
+def check_device(name: str) -> str:
+    """A torch device this machine has, else UsageError (one line)."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError, TypeError):
+        raise UsageError(f"invalid --device {name!r}: expected cpu or cuda") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise UsageError(f"--device {name}: no CUDA GPU is available on this machine")
+    if device.type not in ("cpu", "cuda"):
+        raise UsageError(f"invalid --device {name!r}: expected cpu or cuda")
+    return name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -210,17 +238,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    from repro import lifecycle
+
+    lifecycle.install()  # SIGINT, SIGTERM, SIGHUP: one line, exit 130, 143, 129
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         return COMMANDS[args.command](args)
     except (ConfigError, UsageError) as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
+    except (lifecycle.Interrupted, KeyboardInterrupt) as e:
+        code = e.exit_code if isinstance(e, lifecycle.Interrupted) else 130
+        where = f" at {e.where}" if getattr(e, "where", "") else ""
+        sys.stderr.write(f"python -m repro: interrupted{where}; rerun the same command to resume\n")
+        sys.exit(code)
     except Exception as e:
         from repro.artifacts import CorruptFileError
 
         if isinstance(e, (CorruptFileError, FileNotFoundError)):
             parser.exit(2, f"{parser.prog}: error: {e}\n")
+        if isinstance(e, OSError):
+            names = " -> ".join(str(n) for n in (e.filename, e.filename2) if n is not None)
+            parser.exit(1, f"{parser.prog}: error: {names or 'I/O'}: {e.strerror or e}\n")
+        if isinstance(e, FloatingPointError):  # NonFiniteError: failed.json has the details
+            parser.exit(1, f"{parser.prog}: error: {e}\n")
         raise
 
 
@@ -231,7 +272,14 @@ def cmd_train(args) -> int:
     from repro.train import train
 
     torch.set_num_threads(1)
-    dirs = train(config, args.seeds, args.out, device=args.device, progress=not args.no_progress)
+    dirs = train(
+        config,
+        args.seeds,
+        args.out,
+        device=check_device(args.device),
+        progress=not args.no_progress,
+        force_restart=args.force_restart,
+    )
     for d in dirs:
         print(d)
     return 0
@@ -242,14 +290,15 @@ def cmd_evaluate(args) -> int:
 
     from repro import artifacts
     from repro.evaluate import evaluate_model, make_cases, summarize
-    from repro.runs import load_checkpoint
+    from repro.runs import load_run_checkpoint
 
     torch.set_num_threads(1)
+    device = check_device(args.device)
     path = args.run / f"checkpoint_{args.checkpoint}.pt"
     if not path.exists():
         available = sorted(p.name for p in args.run.glob("checkpoint_*.pt"))
         raise UsageError(f"no checkpoint {path}; available: {', '.join(available) or 'none'}")
-    config, net, meta = load_checkpoint(path, device=args.device)
+    config, net, meta = load_run_checkpoint(args.run, args.checkpoint, device=device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
     results, _paths = evaluate_model(net, config, cases)
     out = (
@@ -273,13 +322,15 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from repro.grid import run_grid, write_spec
-
     options = _run_options(args)
     configs = [make_run_config(m, **options) for m in args.methods]
+    from repro.grid import check_grid, run_grid, write_spec
+
+    check_device(args.device)
     if args.seeds is None:
         args.seeds = list(range(args.num_seeds or 5))
     data = Path(args.data)
+    check_grid(configs, args.seeds, data / "runs", force_restart=args.force_restart)
     write_spec(data, configs, args.seeds)
     failures = run_grid(
         configs,

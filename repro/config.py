@@ -15,9 +15,16 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
+import os
 from dataclasses import dataclass, field
 
+from repro.schema import CONTROL_TIMESTEP
+
 ENV_OPTIONS = ("lidar_noise", "collision_penalty", "goal_reward")
+# Bytes per replay row (repro.agents.replay.ReplayMemory): a float32 observation of 26
+# values, then action (int64), reward (float32), terminal and is_transition (bool), step.
+REPLAY_ROW_BYTES = 26 * 4 + 8 + 4 + 1 + 1 + 8
 
 
 class ConfigError(ValueError):
@@ -27,6 +34,37 @@ class ConfigError(ValueError):
 def _check(cond: bool, message: str) -> None:
     if not cond:
         raise ConfigError(message)
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_types(obj) -> None:
+    """Every field of a config dataclass has its annotated type: ints are ints (not bools,
+    not floats, not strings), floats are finite numbers (stored as float), strings are
+    strings. Nested configs and tuples are checked by their owner."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.type == "int":
+            _check(_is_int(value), f"{f.name} must be an integer, got {value!r}")
+        elif f.type == "float":
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            try:
+                ok = ok and math.isfinite(float(value))
+            except OverflowError:
+                ok = False
+            _check(ok, f"{f.name} must be a finite number, got {value!r}")
+            object.__setattr__(obj, f.name, float(value))
+        elif f.type == "str":
+            _check(isinstance(value, str), f"{f.name} must be a string, got {value!r}")
+
+
+def physical_memory_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)
@@ -45,8 +83,16 @@ class TaskConfig:
     """Reward for reaching the goal; a new goal is spawned and the episode goes on. [ROBOTIS]"""
 
     def __post_init__(self):
-        _check(self.stage in (1, 2, 3), f"stage must be one of 1, 2, 3, got {self.stage!r}")
-        _check(self.time_limit > 0, f"time_limit must be > 0, got {self.time_limit!r}")
+        _check(
+            _is_int(self.stage) and self.stage in (1, 2, 3),
+            f"stage must be one of 1, 2, 3, got {self.stage!r}",
+        )
+        _check_types(self)
+        _check(
+            self.time_limit >= CONTROL_TIMESTEP,
+            f"time_limit must be >= one control step ({CONTROL_TIMESTEP} s), "
+            f"got {self.time_limit!r}",
+        )
         _check(self.lidar_noise >= 0, f"lidar_noise must be >= 0, got {self.lidar_noise!r}")
 
     def env_options(self) -> dict:
@@ -97,6 +143,7 @@ class AgentConfig:
     """Env steps between target syncs when target_update='steps'. [paper]"""
 
     def __post_init__(self):
+        _check_types(self)
         _check(
             self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}"
         )
@@ -121,6 +168,17 @@ class AgentConfig:
         _check(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout!r}")
         _check(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
         _check(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
+        _check(
+            0.0 < self.rmsprop_rho < 1.0, f"rmsprop_rho must be in (0, 1), got {self.rmsprop_rho!r}"
+        )
+        _check(self.rmsprop_eps > 0, f"rmsprop_eps must be > 0, got {self.rmsprop_eps!r}")
+        memory = physical_memory_bytes()
+        need = self.replay_capacity * REPLAY_ROW_BYTES
+        _check(
+            memory is None or need <= memory,
+            f"replay_capacity {self.replay_capacity} needs {need / 2**30:.3g} GiB per seed, "
+            f"more than this machine's {(memory or 0) / 2**30:.3g} GiB of memory",
+        )
         _check(
             0.0 <= self.epsilon_start <= 1.0,
             f"epsilon_start must be a probability in [0, 1], got {self.epsilon_start!r}",
@@ -173,15 +231,26 @@ class RunConfig:
     """Episodes between resume snapshots. [ours]"""
 
     def __post_init__(self):
+        _check(isinstance(self.method, str), f"method must be a string, got {self.method!r}")
+        _check(isinstance(self.agent, AgentConfig), f"agent must be an object, got {self.agent!r}")
+        _check(isinstance(self.task, TaskConfig), f"task must be an object, got {self.task!r}")
         for name in ("episodes", "eval_episodes", "snapshot_every"):
             value = getattr(self, name)
             _check(
                 isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                 f"{name} must be an integer >= 1, got {value!r}",
             )
+        _check(
+            _is_int(self.eval_seed) and 0 <= self.eval_seed < 2**32,
+            f"eval_seed must be an integer in [0, 2**32), got {self.eval_seed!r}",
+        )
+        _check(
+            isinstance(self.checkpoints, (list, tuple)),
+            f"checkpoints must be a list of positive integers, got {self.checkpoints!r}",
+        )
         cps = tuple(self.checkpoints)
         _check(
-            len(cps) >= 1 and all(isinstance(c, int) and c >= 1 for c in cps),
+            len(cps) >= 1 and all(_is_int(c) and c >= 1 for c in cps),
             f"checkpoints must be positive integers, got {cps!r}",
         )
         _check(
@@ -210,7 +279,7 @@ def make_run_config(method: str, **overrides) -> RunConfig:
         agent = _replace(agent, overrides.pop("agent"), "agent")
     if "task" in overrides:
         task = _replace(task, overrides.pop("task"), "task")
-    if "checkpoints" in overrides:
+    if isinstance(overrides.get("checkpoints"), list):
         overrides["checkpoints"] = tuple(overrides["checkpoints"])
     known = {f.name for f in dataclasses.fields(RunConfig)} - {"method", "agent", "task"}
     unknown = set(overrides) - known
@@ -235,6 +304,7 @@ def field_docs(cls) -> dict[str, str]:
 
 
 def _replace(obj, changes: dict, what: str):
+    _check(isinstance(changes, dict), f"{what} must be a JSON object of options, got {changes!r}")
     allowed = {f.name for f in dataclasses.fields(obj)}
     unknown = set(changes) - allowed
     _check(not unknown, f"unknown {what} option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")

@@ -13,16 +13,18 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing as mp
+import os
 import queue
+import signal
 import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from repro import artifacts
-from repro.config import RunConfig
-from repro.runs import is_finished, run_dir
+from repro import artifacts, lifecycle
+from repro.config import ConfigError, RunConfig
+from repro.runs import RunLock, check_run, is_finished, run_dir
 from repro.train import train
 
 # Milliseconds per env step of a lockstep group of S seeds, env included, measured on the
@@ -89,6 +91,24 @@ def plan(
     return sorted(best[1], key=Job.cost, reverse=True)
 
 
+def check_grid(
+    configs: list[RunConfig], seeds: list[int], out: Path, force_restart: bool = False
+) -> None:
+    """Before anything is written: duplicate methods or seeds, runs in use by another
+    process, and runs on disk of another config or code version are refused
+    (``runs.RunConflict``, naming them); with ``force_restart`` the latter are moved aside."""
+    methods = [c.method for c in configs]
+    for what, values in (("methods", methods), ("seeds", list(seeds))):
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{what} must be distinct, got {','.join(map(str, values))}")
+    for config in configs:
+        for seed in seeds:
+            d = run_dir(out, config.method, seed)
+            if d.exists():
+                with RunLock(d):
+                    check_run(d, config, force_restart)
+
+
 def write_spec(data: Path, configs: list[RunConfig], seeds: list[int]) -> None:
     """``<data>/grid.json``: the runs the report expects to find under ``<data>/runs``."""
     artifacts.atomic_write_json(
@@ -103,6 +123,19 @@ def write_spec(data: Path, configs: list[RunConfig], seeds: list[int]) -> None:
     )
 
 
+def _init_worker(parent: int) -> None:
+    """A local worker: dies with the grid process (SIGTERM, a clean stop at the next step),
+    leaves SIGINT and SIGHUP to it (the parent stops the workers), handles SIGTERM."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    lifecycle.die_with_parent(parent)
+    lifecycle.install(exit_outside_deferred=True)
+
+
+def _init_manager(parent: int) -> None:
+    lifecycle.die_with_parent(parent, signal.SIGKILL)
+
+
 def _worker(job: Job, out: str, device: str, messages) -> None:
     import torch
 
@@ -114,10 +147,16 @@ def _worker(job: Job, out: str, device: str, messages) -> None:
     train(job.config, list(job.seeds), out, device=device, progress=False, on_episode=report)
 
 
-def _run_job(job: Job, out: str, device: str, messages) -> tuple[str, str | None]:
+def _run_job(
+    job: Job, out: str, device: str, messages, parent: int | None = None
+) -> tuple[str, str | None]:
     try:
         _worker(job, out, device, messages)
         return job.name, None
+    except lifecycle.Interrupted as e:
+        if parent is not None and not lifecycle.parent_alive(parent):
+            os._exit(e.exit_code)  # an orphan: nobody to report to
+        return job.name, f"Interrupted: stopped by {e}"
     except Exception as e:  # one failed group must not stop the grid
         return job.name, f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"
 
@@ -148,11 +187,13 @@ def run_grid(
 
 def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
     from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing.managers import SyncManager
 
     from tqdm import tqdm
 
     ctx = mp.get_context("spawn")  # no forked torch/MuJoCo state in the workers
-    manager = ctx.Manager()
+    manager = SyncManager(ctx=ctx)
+    manager.start(_init_manager, (os.getpid(),))
     messages = manager.Queue()
     failures = []
     bar = tqdm(
@@ -166,8 +207,11 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
     runs_total = sum(len(j.seeds) for j in work)
     runs_done = 0
     length = {j.config.method: j.config.episodes for j in work}  # each run's own length
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = [pool.submit(_run_job, j, str(out), device, messages) for j in work]
+    pool = ProcessPoolExecutor(
+        max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
+    )
+    try:
+        futures = [pool.submit(_run_job, j, str(out), device, messages, os.getpid()) for j in work]
         pending = set(futures)
         while pending:
             try:
@@ -185,6 +229,16 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
                 if error:
                     failures.append(f"{name}: {error}")
                     print(f"run group {name} failed: {error.splitlines()[0]}", file=sys.stderr)
+    except lifecycle.Interrupted:
+        with lifecycle.deferred():  # stop the workers at their next step, then go
+            for process in list(getattr(pool, "_processes", {}).values()):
+                if process.is_alive():
+                    process.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+            bar.close()
+            manager.shutdown()
+        raise
+    pool.shutdown(wait=True)
     bar.close()
     manager.shutdown()
     return failures

@@ -8,8 +8,10 @@ One training run (a method and a seed) lives in ``<out>/<method>/seed<k>/``:
     timing.csv            wall-clock seconds per episode (not deterministic, kept apart)
     checkpoint_<n>.pt     weights after n episodes, with config and versions
     eval_<n>.csv          the evaluation of those weights (repro.evaluate), paths_<n>.csv
-    snapshot/             resume state every ``snapshot_every`` episodes (deleted at the end)
+    snapshot/             resume state every ``snapshot_every`` episodes (deleted at the end):
+                          state.pt (its payload embedded with a sha256) + replay chunks
     manifest.json         written last: config, versions, checksums of every file above
+    .lock                 held (fcntl.flock) by the process training the run; holds its PID
 
 Everything here is read back with ``torch.load(weights_only=True)`` or plain CSV/JSON, so a
 crafted file cannot run code. The training loop itself is ``repro.train``.
@@ -17,11 +19,16 @@ crafted file cannot run code. The training loop itself is ``repro.train``.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
+import os
 import platform
+import re
 import shutil
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +38,12 @@ import torch
 from repro import artifacts, schema
 from repro import env as nav
 from repro.agents.networks import StackedQNetwork
-from repro.config import RunConfig, run_config_from_dict
+from repro.config import ConfigError, RunConfig, run_config_from_dict
 
-SNAPSHOT_FORMAT = 1
+SNAPSHOT_FORMAT = 2  # 2: state.pt holds {"format", "sha256", "state": torch.save bytes}
+LOCK = ".lock"
+# Config keys that cannot change a result, so a run may resume with another value.
+RESULT_NEUTRAL_KEYS = {"snapshot_every"}
 # Source files whose change can change a training result: their hash is the code version.
 TRAINING_PATH = [
     "agents",
@@ -52,6 +62,156 @@ def run_dir(out: str | Path, method: str, seed: int) -> Path:
 
 def is_finished(directory: Path) -> bool:
     return (directory / artifacts.MANIFEST).exists()
+
+
+class RunConflict(ConfigError):
+    """A run directory holds a run of another config or code version, or is in use."""
+
+
+# -- a run's identity: config and code version against what is on disk -----------------------
+def config_differences(stored: dict, config: RunConfig) -> list[str]:
+    """'key: old -> new' for every key whose value differs between a stored config dict and
+    ``config``. Keys missing on either side are not compared (older runs lack newer fields),
+    nor are RESULT_NEUTRAL_KEYS."""
+    current = json.loads(config.to_json())
+    stored = json.loads(json.dumps(stored))
+    out: list[str] = []
+
+    def walk(a: dict, b: dict, prefix: str) -> None:
+        for key in sorted(set(a) & set(b)):
+            name = prefix + key
+            if name in RESULT_NEUTRAL_KEYS:
+                continue
+            if isinstance(a[key], dict) and isinstance(b[key], dict):
+                walk(a[key], b[key], name + ".")
+            elif a[key] != b[key]:
+                out.append(f"{name} {json.dumps(a[key])} -> {json.dumps(b[key])}")
+
+    walk(stored if isinstance(stored, dict) else {}, current, "")
+    return out
+
+
+def _recorded(directory: Path) -> tuple[str, dict | None, str | None]:
+    """(what, stored config, code version) of the run on disk, from its manifest, else its
+    snapshot, else its config.json; (what, None, None) when there is nothing to compare."""
+    manifest = artifacts.read_manifest(directory)
+    if manifest is not None:
+        return "finished", manifest.get("config"), manifest.get("versions", {}).get("repro_code")
+    if has_snapshot(directory):
+        state = _read_snapshot(directory / "snapshot")
+        return "partial", json.loads(state["config"]), state.get("code")
+    path = directory / "config.json"
+    if path.exists():
+        try:
+            return "partial", json.loads(path.read_text()), None
+        except (OSError, ValueError) as e:
+            raise artifacts.CorruptFileError(f"{path}: unreadable ({e})") from e
+    return "partial", None, None
+
+
+def move_aside(directory: Path) -> Path:
+    """Rename a run directory to ``<name>.old-<timestamp>`` (never deletes it)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    target = directory.with_name(f"{directory.name}.old-{stamp}")
+    n = 1
+    while target.exists():
+        target = directory.with_name(f"{directory.name}.old-{stamp}-{n}")
+        n += 1
+    directory.rename(target)
+    return target
+
+
+def check_run(directory: Path, config: RunConfig, force_restart: bool = False) -> str:
+    """What to do with ``directory`` for ``config``: 'finished' (skip), 'resume' or 'new'.
+
+    A run of another config or code version, or with an unreadable snapshot, raises
+    RunConflict naming the differences, unless ``force_restart``, which moves it aside. A
+    finished run's leftover snapshot (a kill after its manifest) is removed.
+    """
+    directory = Path(directory)
+    if not directory.exists():
+        return "new"
+    try:
+        what, stored, code = _recorded(directory)
+        problems = [] if stored is None else config_differences(stored, config)
+        if stored is not None and stored.get("method", config.method) != config.method:
+            problems.insert(0, f"method {stored.get('method')!r} -> {config.method!r}")
+        if code is not None and code != CODE_VERSION:
+            problems.append(f"code version {code} -> {CODE_VERSION}")
+    except artifacts.CorruptFileError as e:
+        if not force_restart:
+            raise artifacts.CorruptFileError(
+                f"{e}; use another --out, or --force-restart to move the run aside"
+            ) from e
+        what, problems = "unreadable", [str(e)]
+    if problems:
+        if not force_restart:
+            raise RunConflict(
+                f"{directory}: {what} run differs from this one ({'; '.join(problems)}); "
+                "use another --out, or --force-restart to move it aside "
+                f"(to {directory.name}.old-<timestamp>) and start again"
+            )
+        moved = move_aside(directory)
+        print(f"moved {directory} aside to {moved} ({'; '.join(problems)})", file=sys.stderr)
+        return "new"
+    if is_finished(directory):
+        shutil.rmtree(directory / "snapshot", ignore_errors=True)
+        return "finished"
+    return "resume" if has_snapshot(directory) else "new"
+
+
+class RunLock:
+    """An exclusive ``fcntl.flock`` on ``<run>/.lock`` while a process trains the run.
+
+    The file holds the holder's PID. It is unlinked on release; acquiring re-checks that the
+    locked file is still the one at the path, so an unlink by the previous holder is safe.
+    """
+
+    def __init__(self, directory: Path):
+        self.directory = Path(directory)
+        self.path = self.directory / LOCK
+        self.fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666 & ~artifacts.current_umask())
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise RunConflict(
+                    f"{self.directory}: run in use by PID {holder}; wait for it or stop it"
+                ) from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self.fd = fd
+        return self
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            if os.stat(self.path).st_ino == os.fstat(self.fd).st_ino:
+                os.unlink(self.path)
+        except FileNotFoundError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def code_version() -> str:
@@ -127,6 +287,54 @@ def load_checkpoint(
     return config, net, meta
 
 
+_SEED_DIR = re.compile(r"^seed(\d+)$")
+
+
+def load_run_checkpoint(
+    directory: str | Path, episode: int, device: str = "cpu"
+) -> tuple[RunConfig, StackedQNetwork, dict]:
+    """``load_checkpoint`` of ``<run>/checkpoint_<episode>.pt``, verified first: against the
+    manifest's sha256 where the run has one, and its method, seed, episode and config
+    against the run directory (``<method>/seed<k>``, its manifest or config.json)."""
+    directory = Path(directory)
+    path = directory / f"checkpoint_{episode}.pt"
+    manifest = artifacts.read_manifest(directory)
+    stored = None
+    if manifest is not None:
+        rec = manifest.get("files", {}).get(path.name)
+        if rec is None:
+            raise artifacts.CorruptFileError(f"{path}: not listed in {directory / 'manifest.json'}")
+        if artifacts.sha256_file(path) != rec["sha256"]:
+            raise artifacts.CorruptFileError(
+                f"{path}: checksum differs from {directory / 'manifest.json'}"
+            )
+        stored = manifest.get("config")
+    elif (directory / "config.json").exists():
+        try:
+            stored = json.loads((directory / "config.json").read_text())
+        except (OSError, ValueError) as e:
+            raise artifacts.CorruptFileError(f"{directory / 'config.json'}: unreadable") from e
+    config, net, meta = load_checkpoint(path, device=device)
+    expected = {"episode": episode}
+    if m := _SEED_DIR.match(directory.resolve().name):
+        expected["seed"] = int(m.group(1))
+        expected["method"] = directory.resolve().parent.name
+    if manifest is not None:
+        expected.update(method=manifest.get("method"), seed=manifest.get("seed"))
+    for key, value in expected.items():
+        if meta.get(key) != value:
+            raise artifacts.CorruptFileError(
+                f"{path}: checkpoint's {key} is {meta.get(key)!r}, the run directory's {value!r}"
+            )
+    if config.method != meta.get("method"):
+        raise artifacts.CorruptFileError(f"{path}: config and metadata name different methods")
+    if stored is not None and (diff := config_differences(stored, config)):
+        raise artifacts.CorruptFileError(
+            f"{path}: config differs from its run directory's ({'; '.join(diff)})"
+        )
+    return config, net, meta
+
+
 # -- logs and the manifest --------------------------------------------------------------------
 def write_logs(directory: Path, rows: list, timing: list) -> None:
     artifacts.atomic_write_csv(
@@ -184,6 +392,11 @@ def save_snapshot(
     snap.mkdir(parents=True, exist_ok=True)
     chunks = _read_snapshot(snap)["chunks"] if (snap / "state.pt").exists() else []
     start = chunks[-1]["end"] if chunks else 0
+    oldest = max(0, replay.rows - replay.capacity)
+    if start < oldest:
+        # Rows were overwritten since the last chunk (a capacity smaller than a snapshot
+        # interval): the ring's whole current content becomes a fresh base chunk.
+        chunks, start = [], oldest
     name = f"replay_{start:010d}.npz"
     buf = io.BytesIO()
     np.savez(buf, **replay.export_rows(start, replay.rows))
@@ -198,8 +411,8 @@ def save_snapshot(
         }
     ]
     state = {
-        "format": SNAPSHOT_FORMAT,
         "config": config.to_json(),
+        "code": CODE_VERSION,
         "seed": seed,
         "episode": len(rows),
         "agent": agent_state,
@@ -211,7 +424,22 @@ def save_snapshot(
     }
     buf = io.BytesIO()
     torch.save(state, buf)
+    payload = buf.getvalue()
+    buf = io.BytesIO()
+    torch.save(
+        {
+            "format": SNAPSHOT_FORMAT,
+            "sha256": hashlib.sha256(payload).hexdigest(),
+            "state": payload,
+        },
+        buf,
+    )
     artifacts.atomic_write_bytes(snap / "state.pt", buf.getvalue())
+    # Chunks the new state.pt no longer names (replaced by a base chunk) go.
+    keep = {c["name"] for c in chunks}
+    for old in snap.glob("replay_*.npz"):
+        if old.name not in keep:
+            old.unlink(missing_ok=True)
 
 
 def has_snapshot(directory: Path) -> bool:
@@ -224,10 +452,13 @@ def load_snapshot(directory: Path, config: RunConfig, replay) -> dict:
     ``rows`` and ``timing`` (the episode logs so far)."""
     snap = directory / "snapshot"
     state = _read_snapshot(snap)
-    if state["config"] != config.to_json():
-        raise artifacts.CorruptFileError(
-            f"{snap / 'state.pt'}: snapshot was made with a different config; "
-            f"delete {directory} to start this run again"
+    diff = config_differences(json.loads(state["config"]), config)
+    if state.get("code") != CODE_VERSION:
+        diff.append(f"code version {state.get('code')} -> {CODE_VERSION}")
+    if diff:
+        raise RunConflict(
+            f"{snap / 'state.pt'}: snapshot differs from this run ({'; '.join(diff)}); "
+            "use another --out, or --force-restart to move the run aside"
         )
     for chunk in state["chunks"]:
         path = snap / chunk["name"]
@@ -250,12 +481,20 @@ def load_snapshot(directory: Path, config: RunConfig, replay) -> dict:
 
 
 def _read_snapshot(snap: Path) -> dict:
+    """state.pt's state, after checking the sha256 of its embedded payload."""
     path = snap / "state.pt"
     try:
-        state = torch.load(path, weights_only=True)
-        if state.get("format") != SNAPSHOT_FORMAT:
-            raise ValueError(f"unknown snapshot format {state.get('format')!r}")
-        return state
+        outer = torch.load(path, weights_only=True)
+        if not isinstance(outer, dict) or outer.get("format") != SNAPSHOT_FORMAT:
+            found = outer.get("format") if isinstance(outer, dict) else None
+            raise ValueError(
+                f"snapshot format {found!r}, this code reads {SNAPSHOT_FORMAT}; "
+                "rerun with --force-restart to move the run aside"
+            )
+        payload = outer["state"]
+        if hashlib.sha256(payload).hexdigest() != outer["sha256"]:
+            raise ValueError("checksum mismatch")
+        return torch.load(io.BytesIO(payload), weights_only=True)
     except Exception as e:
         raise artifacts.CorruptFileError(f"{path}: unreadable snapshot ({e})") from e
 

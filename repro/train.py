@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from repro import artifacts, runs, schema
+from repro import artifacts, lifecycle, runs, schema
 from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
-from repro.config import RunConfig
+from repro.config import ConfigError, RunConfig
 from repro.evaluate import evaluate_model, make_cases
 
 ENV_STREAM = 3  # SeedSequence stream of the training env (the agent's are 1 and 2)
@@ -74,16 +74,45 @@ def train(
     device: str = "cpu",
     progress: bool = True,
     on_episode=None,
+    force_restart: bool = False,
 ) -> list[Path]:
     """Train (or resume, or skip) ``config.method`` for ``seeds``; return the run dirs.
 
     ``progress`` shows a tqdm bar; ``on_episode(method, seed, episode)``, if given, is
-    called after every episode (the grid's progress display).
+    called after every episode (the grid's progress display). Each run directory is locked
+    (``runs.RunLock``) while it trains, and a run on disk of another config or code version
+    raises ``runs.RunConflict`` unless ``force_restart`` (which moves it aside).
     """
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     dirs = [runs.run_dir(out, config.method, s) for s in seeds]
-    todo = [(s, d) for s, d in zip(seeds, dirs, strict=True) if not runs.is_finished(d)]
-    if not todo:
-        return dirs
+    locks: list[runs.RunLock] = []
+    try:
+        todo = []
+        for s, d in zip(seeds, dirs, strict=True):
+            lock = runs.RunLock(d).acquire() if d.exists() else None
+            if lock is not None:
+                locks.append(lock)
+            status = runs.check_run(d, config, force_restart)
+            if lock is not None and (status == "finished" or not lock.path.exists()):
+                lock.release()  # skipped, or moved aside (with its lock file)
+                locks.remove(lock)
+                lock = None
+            if status == "finished":
+                continue
+            if lock is None:
+                locks.append(runs.RunLock(d).acquire())
+            todo.append((s, d))
+        if todo:
+            with lifecycle.deferred():  # a stop signal waits for the next step boundary
+                _train(config, todo, device, progress, on_episode)
+    finally:
+        for lock in locks:
+            lock.release()
+    return dirs
+
+
+def _train(config: RunConfig, todo, device, progress, on_episode) -> None:
     # 1-2: replay memories and Q-networks, one per seed.
     agent = DQNAgent(config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device)
     batch = [_start_run(config, agent, k, seed, d) for k, (seed, d) in enumerate(todo)]
@@ -91,8 +120,13 @@ def train(
     bar = _progress_bar(config, batch, progress)
     start = time.perf_counter()
     failures: list[str] = []
+
+    def where() -> str:
+        return f"episode {min(run.episode for run in batch) + 1}" if batch else ""
+
     try:
         while batch:  # 3-5: every seed steps once per pass; episodes end at their own times
+            lifecycle.check(where)  # a stop signal ends the run here, between two steps
             actions, max_q = agent.act()  # 6-8
             ended = []
             for k, run in enumerate(batch):  # 9-11: execute, observe, store
@@ -137,7 +171,6 @@ def train(
             bar.close()
     if failures:
         raise NonFiniteError("; ".join(failures))
-    return dirs
 
 
 def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory: Path):
@@ -200,9 +233,14 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
 
 def _fail_run(run: SeedRun, config: RunConfig, why: str) -> str:
     """Stop one seed: record why and where; its last good snapshot stays for inspection."""
+    kept = (
+        f"last snapshot kept in {run.dir / 'snapshot'}"
+        if runs.has_snapshot(run.dir)
+        else "no snapshot yet"
+    )
     message = (
         f"{config.method} seed {run.seed}: {why} in episode {run.episode + 1}, "
-        f"step {run.steps} (last snapshot kept in {run.dir / 'snapshot'})"
+        f"step {run.steps} ({kept})"
     )
     artifacts.atomic_write_json(
         run.dir / "failed.json",

@@ -107,7 +107,8 @@ class ReplayMemory:
         )
 
     # -- snapshots: rows are append-only, so a snapshot stores only the rows added since the
-    # previous one (plain arrays, saved with np.savez and loaded with allow_pickle=False).
+    # previous one (plain arrays, saved with np.savez and loaded with allow_pickle=False);
+    # once rows were overwritten since then, the whole ring (capacity rows) is a base chunk.
     FIELDS = ("obs", "action", "reward", "terminal", "is_transition", "step")
 
     def export_rows(self, start: int, end: int) -> dict[str, np.ndarray]:
@@ -123,7 +124,8 @@ class ReplayMemory:
     def import_rows(self, start: int, arrays: dict[str, np.ndarray]) -> None:
         """Write rows exported by ``export_rows`` back at their absolute positions."""
         n = len(arrays["obs"])
-        if start != self.rows:
+        base = self.rows == 0 and n == self.capacity  # a base chunk: the ring's whole content
+        if start != self.rows and not base:
             raise ValueError(f"replay chunk starts at row {start}, expected {self.rows}")
         if set(arrays) != set(self.FIELDS) or any(len(arrays[f]) != n for f in self.FIELDS):
             raise ValueError("replay chunk has missing or ragged arrays")
