@@ -240,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from repro import lifecycle
 
-    lifecycle.install()  # SIGINT, SIGTERM, SIGHUP: one line, exit 130, 143, 129
+    previous = lifecycle.install()  # SIGINT, SIGTERM, SIGHUP: one line, exit 130, 143, 129
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -263,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, FloatingPointError):  # NonFiniteError: failed.json has the details
             parser.exit(1, f"{parser.prog}: error: {e}\n")
         raise
+    finally:
+        lifecycle.restore(previous)
 
 
 def cmd_train(args) -> int:

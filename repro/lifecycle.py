@@ -44,17 +44,26 @@ def _handler(signum, frame):
         raise Interrupted(signum)
 
 
-def install(exit_outside_deferred: bool = False) -> None:
+def install(exit_outside_deferred: bool = False) -> dict:
     """Handle the stop signals (those not ignored, e.g. by nohup); main thread only.
+    Returns the previous handlers (for ``restore``).
 
     ``exit_outside_deferred`` (grid workers): a signal outside ``deferred()`` (idle, or
     between runs) exits the process at once instead of raising."""
     if threading.current_thread() is not threading.main_thread():
-        return
+        return {}
     _state["exit"] = exit_outside_deferred
+    _state["pending"] = None
+    old = {}
     for sig in STOP_SIGNALS:
         if signal.getsignal(sig) is not signal.SIG_IGN:
-            signal.signal(sig, _handler)
+            old[sig] = signal.signal(sig, _handler)
+    return old
+
+
+def restore(old: dict) -> None:
+    for sig, handler in old.items():
+        signal.signal(sig, handler)
 
 
 @contextmanager

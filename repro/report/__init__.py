@@ -7,7 +7,10 @@ finished run's files do not match its manifest or a CSV is malformed.
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
@@ -25,9 +28,30 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     the claims, and the supplementary skip sweep and dense-checkpoint runs when ``data_dir``
     holds them (``supplementary/``).
 
+    Everything is first written into temporary directories next to the outputs and only
+    renamed into place once all of it succeeded, so a failure leaves the previous set whole.
     Returns the warnings (missing, unfinished or partial runs), which are also printed to
     stderr; whatever data is present is still drawn.
     """
+    finals = [Path(figures_dir), Path(tables_dir)]
+    staged = []
+    try:
+        for final in finals:
+            final.parent.mkdir(parents=True, exist_ok=True)
+            staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-")))
+        warnings = _make_all(data_dir, staged[0], staged[1])
+        for tmp, final in zip(staged, finals, strict=True):
+            for f in sorted(p for p in tmp.rglob("*") if p.is_file()):
+                target = final / f.relative_to(tmp)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(f, target)
+    finally:
+        for tmp in staged:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return warnings
+
+
+def _make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     ds = load(data_dir)
     warnings = list(ds.warnings)
     for w in warnings:
@@ -55,6 +79,6 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):
         if sub.is_dir():
             out = Path("supplementary") / sub.name
-            sub_warnings = make_all(sub, Path(figures_dir) / out, tables_dir / out)
+            sub_warnings = _make_all(sub, Path(figures_dir) / out, tables_dir / out)
             warnings += [f"{out}: {w}" for w in sub_warnings]
     return warnings

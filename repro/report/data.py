@@ -72,26 +72,65 @@ class Dataset:
         return [self.runs[k] for k in sorted(self.runs) if k[0] == method]
 
 
+def _recorded_config(run_dir: Path) -> dict | None:
+    path = run_dir / "config.json"
+    if not path.exists():
+        return None
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise CorruptFileError(f"{path}: unreadable ({e})") from e
+    if not isinstance(config, dict):
+        raise CorruptFileError(f"{path}: not a config object")
+    return config
+
+
 def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run:
+    """One run. Its manifest (finished) or config.json (unfinished) must name the method and
+    seed of its path; evaluations that are not the run's own (not in its manifest, or at a
+    checkpoint its config does not have: left by another config) are ignored with a warning."""
     finished = (run_dir / MANIFEST).exists()
     listed: set[str] = set()
+    recorded = _recorded_config(run_dir)
     if finished:
-        verify_run(run_dir)  # raises CorruptFileError naming the file that differs
-        listed = set((read_manifest(run_dir) or {}).get("files", {}))
+        manifest = verify_run(run_dir)  # raises CorruptFileError naming the file that differs
+        listed = set(manifest.get("files", {}))
+        recorded = manifest.get("config") or recorded
+        for key, value in (("method", method), ("seed", seed)):
+            if key in manifest and manifest[key] != value:
+                raise CorruptFileError(
+                    f"{run_dir / MANIFEST}: {key} {manifest[key]!r} does not match its "
+                    f"directory runs/{method}/seed{seed}"
+                )
+    if recorded is not None and recorded.get("method", method) != method:
+        raise CorruptFileError(
+            f"{run_dir}: a run of {recorded.get('method')!r} in the directory of {method!r}"
+        )
+    own = None
+    if isinstance(recorded, dict) and isinstance(recorded.get("checkpoints"), list):
+        own = {int(c) for c in recorded["checkpoints"]}
     ep_file = run_dir / "episodes.csv"
     episodes = read_csv_checked(ep_file, EPISODE_COLUMNS) if ep_file.exists() else None
     if episodes is not None:
         episodes = episodes.sort_values("episode", kind="stable").reset_index(drop=True)
     run = Run(method, seed, run_dir, finished, episodes)
     for f in sorted(run_dir.iterdir()):
-        if m := _EVAL_FILE.match(f.name):
-            run.evals[int(m.group(1))] = read_csv_checked(f, EVAL_COLUMNS)
-        elif m := _PATHS_FILE.match(f.name):
-            run.path_files[int(m.group(1))] = f
-        else:
+        m = _EVAL_FILE.match(f.name) or _PATHS_FILE.match(f.name)
+        if not m:
             continue
         if finished and f.name not in listed:
-            warnings.append(f"{run.name}/{f.name}: not listed in its manifest (used unverified)")
+            warnings.append(f"{run.name}/{f.name}: not listed in its manifest (ignored)")
+            continue
+        if own is not None and int(m.group(1)) not in own:
+            warnings.append(
+                f"{run.name}/{f.name}: not a checkpoint of the run's config.json "
+                "(left by another config; ignored)"
+            )
+            continue
+        if _EVAL_FILE.match(f.name):
+            run.evals[int(m.group(1))] = read_csv_checked(f, EVAL_COLUMNS)
+        else:
+            run.path_files[int(m.group(1))] = f
     if finished and episodes is not None and ep_file.name not in listed:
         warnings.append(f"{run.name}/episodes.csv: not listed in its manifest (used unverified)")
     return run

@@ -7,6 +7,7 @@ evaluation episode, is the unit of replication, so intervals and tests are over 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -69,7 +70,13 @@ def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     x, y = _clean(a), _clean(b)
     if x.size < 2 or y.size < 2:
         return (math.nan, math.nan)
-    res = stats.ttest_ind(x, y, equal_var=False)
+    if np.ptp(x) == 0 and np.ptp(y) == 0:
+        # Undefined (no variance): scipy's nan, without its "catastrophic cancellation"
+        # warning; the report says "no difference (every seed equal)" or "no variance".
+        return (math.nan, math.nan)
+    with warnings.catch_warnings():  # one constant group: the moment warning is spurious
+        warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
+        res = stats.ttest_ind(x, y, equal_var=False)
     return (float(res.statistic), float(res.pvalue))
 
 
