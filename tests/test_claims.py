@@ -1,6 +1,9 @@
 """The claims report: verdicts follow the data's direction and significance."""
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 from test_report import make_data
 
 from repro.report import load
@@ -70,3 +73,125 @@ def test_constant_but_different_groups_say_their_direction():
     assert _verdict(True, float("nan"), a, b) == "paper's direction, no variance"
     assert _verdict(False, float("nan"), a, b) == "opposite direction, no variance"
     assert _verdict(True, float("nan"), a, np.array([0.8])) == "not testable"
+
+
+def _hand_welch(a, b):
+    """Welch's t and two-sided p written out: t = (ma - mb) / sqrt(va/na + vb/nb), df by
+    Welch-Satterthwaite."""
+    from scipy import stats as sps
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    t = (a.mean() - b.mean()) / np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    return t, 2 * sps.t.sf(abs(t), df)
+
+
+def _hand_holm(p):
+    order = sorted(range(len(p)), key=lambda i: p[i])
+    out, running = [0.0] * len(p), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, (len(p) - rank) * p[i])
+        out[i] = min(running, 1.0)
+    return out
+
+
+# C3 and C4 on a small synthetic set whose per-seed measures are known in closed form:
+# 700 episodes; a collision when episode % K == seed; total reward A + seed on odd episodes,
+# 0 on even ones; max-Q 0 before episode R + 10 seed, then L (0.99 L in the last 100).
+K = {"dqn": 4, "dqn_gru": 5, "dqn_gru_skip": 10}
+A = {"dqn": 9.0, "dqn_gru": 6.0, "dqn_gru_skip": 3.0}
+R = {"dqn": 300, "dqn_gru": 200, "dqn_gru_skip": 150}
+L = {"dqn": 1.0, "dqn_gru": 1.5, "dqn_gru_skip": 2.0}
+SEEDS3 = (0, 1, 2)
+
+
+def _synthetic_dataset(tmp_path):
+    import pandas as pd
+
+    from repro.report.data import Dataset, Run
+
+    runs = {}
+    e = np.arange(1, 701)
+    for m in K:
+        for s in SEEDS3:
+            rise = R[m] + 10 * s
+            q = np.where(e >= rise, L[m], 0.0)
+            q[e > 600] = 0.99 * L[m]
+            frame = pd.DataFrame(
+                {
+                    "episode": e,
+                    "total_reward": np.where(e % 2 == 1, A[m] + s, 0.0),
+                    "mean_max_q": q,
+                    "collided": (e % K[m] == s).astype(int),
+                }
+            )
+            runs[(m, s)] = Run(m, s, tmp_path, True, frame)
+    return Dataset(tmp_path, runs, list(K), list(SEEDS3), [], 700, [])
+
+
+def _by_hand(m, s):
+    """The four per-seed measures of (method, seed), counted by hand."""
+    n_late = 700 - 300 + 1  # episodes 300..700
+    collisions = len(range(300 + (s - 300) % K[m], 701, K[m]))  # e in [300, 700], e % K == s
+    odd = 200  # odd episodes in 300..700
+    a = A[m] + s
+    mean = odd * a / n_late
+    std = np.sqrt((odd * a**2 - n_late * mean**2) / (n_late - 1))
+    rise = R[m] + 10 * s
+    early_q = L[m] * (500 - rise + 1) / 500  # episodes 1..500
+    # 50-episode moving average reaches 0.9 * 0.99 L once 45 of its episodes are at L
+    return collisions / n_late, std, early_q, rise + 44
+
+
+def test_c3_and_c4_equal_hand_computed_values():
+    import tempfile
+
+    from repro.report.claims import claims_table
+
+    with tempfile.TemporaryDirectory() as tmp:
+        import pandas as pd
+
+        table = claims_table(_synthetic_dataset(Path(tmp)), pd.DataFrame())
+    # collisions by hand for one case: dqn seed 0 collides at 300, 304, ..., 700
+    assert _by_hand("dqn", 0)[0] == 101 / 401
+    measures = {
+        "collision fraction": 0,
+        "std of total reward": 1,
+        "mean max-Q, episodes 1-500": 2,
+        "episode where smoothed max-Q": 3,
+    }
+    seen = 0
+    for prefix, j in measures.items():
+        rows = table[table["measure"].str.startswith(prefix)]
+        assert len(rows) == 2 and set(rows["worse"]) == {"dqn"}
+        ps = []
+        for _, r in rows.iterrows():
+            a = [_by_hand(r["better"], s)[j] for s in SEEDS3]
+            b = [_by_hand(r["worse"], s)[j] for s in SEEDS3]
+            assert r["mean_better"] == pytest.approx(np.mean(a), rel=1e-12)
+            assert r["mean_worse"] == pytest.approx(np.mean(b), rel=1e-12)
+            t, p = _hand_welch(a, b)
+            assert r["t"] == pytest.approx(t, rel=1e-9) and r["p"] == pytest.approx(p, rel=1e-9)
+            ps.append(p)
+        assert list(rows["p_holm"]) == pytest.approx(_hand_holm(ps), rel=1e-9)
+        seen += 1
+    assert seen == 4
+    # the synthetic proposed methods collide less, spread less, rise earlier and higher
+    c3 = table[table["claim"] == "C3"]
+    assert (c3["mean_better"] < c3["mean_worse"]).all()
+    rise = table[table["measure"].str.startswith("episode where")]
+    assert list(rise["mean_better"]) == [R["dqn_gru_skip"] + 10 + 44, R["dqn_gru"] + 10 + 44]
+
+
+def test_all_equal_seeds_give_no_difference_without_calling_scipy():
+    import warnings
+
+    from repro.report import stats
+    from repro.report.claims import _family
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's "catastrophic cancellation" would raise
+        assert all(np.isnan(stats.welch([0.97] * 5, [0.97] * 5)))
+        rows = _family("C1", "success_rate", 3000, {m: np.full(5, 0.97) for m in K}, True)
+    assert {r["verdict"] for r in rows} == {"no difference (every seed equal)"}

@@ -117,3 +117,52 @@ def test_make_all_writes_the_sweep_only_when_there_is_one(data, tmp_path):
     shutil.rmtree(data / "supplementary")
     make_all(data, tmp_path / "f3", tmp_path / "t3")
     assert not (tmp_path / "t3" / "skip_sweep.md").exists()
+
+
+def test_holm_over_distinct_skips_follows_the_p_value_order_not_the_skip_order():
+    import pandas as pd
+
+    base = [10.0, 10.5, 11.0, 10.2, 10.8]
+    times = {  # p-values: skip 5 smallest, then skip 10, then skip 2 (not the skip order)
+        1: base,
+        2: [10.3, 10.9, 11.4, 10.1, 11.0],
+        5: [14.0, 15.0, 13.5, 14.2, 16.0],
+        10: [11.5, 12.0, 11.2, 12.4, 11.9],
+    }
+    per_seed = pd.DataFrame(
+        [
+            {
+                "action_skip": k,
+                "seed": s,
+                "success_rate": 0.9,
+                "time_to_goal_s": t,
+                "source": "synthetic",
+            }
+            for k, ts in times.items()
+            for s, t in enumerate(ts)
+        ]
+    )
+    table = sweep_table(per_seed, CKPT).set_index("action_skip")
+
+    def welch_by_hand(a, b):
+        a, b = np.asarray(a), np.asarray(b)
+        va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+        t = (a.mean() - b.mean()) / np.sqrt(va + vb)
+        df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+        return t, 2 * sps.t.sf(abs(t), df)
+
+    t = {k: welch_by_hand(times[k], base) for k in (2, 5, 10)}
+    p2, p5, p10 = t[2][1], t[5][1], t[10][1]
+    assert p5 < p10 < p2
+    # Holm by hand, smallest first: x3, x2 (running max), x1 (running max), capped at 1
+    h5 = min(1.0, 3 * p5)
+    h10 = min(1.0, max(3 * p5, 2 * p10))
+    h2 = min(1.0, max(3 * p5, 2 * p10, p2))
+    for k, expected in ((5, h5), (10, h10), (2, h2)):
+        assert table.loc[k, "time_vs_skip1_t"] == pytest.approx(t[k][0], rel=1e-9)
+        assert table.loc[k, "time_vs_skip1_p_holm"] == pytest.approx(expected, rel=1e-9)
+        a, b = np.asarray(times[k]), np.asarray(base)
+        pooled = np.sqrt((a.var(ddof=1) + b.var(ddof=1)) / 2)  # equal group sizes
+        d = (a.mean() - b.mean()) / pooled
+        assert table.loc[k, "time_vs_skip1_cohens_d"] == pytest.approx(d, rel=1e-9)
+    assert np.isnan(table.loc[1, "time_vs_skip1_p_holm"])
