@@ -129,8 +129,10 @@ def _run_options(args) -> dict:
         value = getattr(args, name, None)
         if value is not None:
             options[name] = tuple(value) if name == "checkpoints" else value
-    if "episodes" not in options:
-        options["episodes"] = max(options.get("checkpoints", RUN_DEFAULTS.checkpoints))
+    cps = options.get("checkpoints", RUN_DEFAULTS.checkpoints)
+    valid = isinstance(cps, (list, tuple)) and cps and all(type(c) is int for c in cps)
+    if "episodes" not in options and valid:  # else RunConfig names the bad checkpoints
+        options["episodes"] = max(cps)
     return options
 
 

@@ -103,7 +103,9 @@ def test_evaluate_refuses_a_checkpoint_that_differs_from_the_manifest(finished, 
     shutil.copytree(finished, d)
     ckpt = d / "checkpoint_4.pt"
     flip(ckpt, ckpt.stat().st_size // 2)
-    code, err = run_main(["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys)
+    code, err = run_main(
+        ["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys
+    )
     assert code == 2 and "checksum" in one_line(err) and str(ckpt) in err
 
 
@@ -117,7 +119,9 @@ def test_evaluate_refuses_a_checkpoint_of_another_run_directory(
     d = tmp_path.joinpath(*place)
     d.mkdir(parents=True)
     shutil.copy(finished / "checkpoint_4.pt", d)  # no manifest: the directory decides
-    code, err = run_main(["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys)
+    code, err = run_main(
+        ["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys
+    )
     assert code == 2 and expected in one_line(err)
 
 
@@ -127,7 +131,9 @@ def test_evaluate_refuses_a_checkpoint_of_another_config(finished, tmp_path, cap
     shutil.copy(finished / "checkpoint_4.pt", d)
     other = fast(eval_seed=7).to_dict()
     (d / "config.json").write_text(json.dumps(other))
-    code, err = run_main(["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys)
+    code, err = run_main(
+        ["evaluate", "--run", str(d), "--checkpoint", "4", "--episodes", "1"], capsys
+    )
     assert code == 2 and "eval_seed" in one_line(err)
 
 

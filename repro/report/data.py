@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from repro.artifacts import MANIFEST, CorruptFileError, csv_rows, read_manifest, verify_run
+from repro.artifacts import MANIFEST, CorruptFileError, csv_rows, verify_run
 from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS, PATH_COLUMNS, method_sort_key
 
 _SEED_DIR = re.compile(r"^seed(\d+)$")
