@@ -487,10 +487,7 @@ def _read_snapshot(snap: Path) -> dict:
         outer = torch.load(path, weights_only=True)
         if not isinstance(outer, dict) or outer.get("format") != SNAPSHOT_FORMAT:
             found = outer.get("format") if isinstance(outer, dict) else None
-            raise ValueError(
-                f"snapshot format {found!r}, this code reads {SNAPSHOT_FORMAT}; "
-                "rerun with --force-restart to move the run aside"
-            )
+            raise ValueError(f"snapshot format {found!r}, this code reads {SNAPSHOT_FORMAT}")
         payload = outer["state"]
         if hashlib.sha256(payload).hexdigest() != outer["sha256"]:
             raise ValueError("checksum mismatch")

@@ -67,6 +67,8 @@ def configs(draw):
 def _cheap(obj, method) -> bool:
     """Valid configs that would train for long (huge networks, batches, episodes) are not
     the point here; refused ones always are."""
+    if "method" in obj:  # refused by the CLI: the method comes from --method
+        return True
     try:
         cfg = make_run_config(method, **json.loads(json.dumps(obj)))
     except ConfigError:

@@ -264,7 +264,7 @@ def _wait_for(predicate, timeout):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
 def test_grid_workers_die_with_their_parent(tmp_path, sig):
     data = tmp_path / "data"
     lock = run_dir(data / "runs", "dqn", 0) / runs.LOCK
@@ -277,8 +277,8 @@ def test_grid_workers_die_with_their_parent(tmp_path, sig):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert _wait_for(lambda: not _alive(worker), 30), f"worker {worker} outlived its parent"
-    if sig == signal.SIGTERM:
-        assert proc.returncode == 143 and "interrupted" in one_line(err.decode())
+    if sig != signal.SIGKILL:  # a clean stop: one line, 128 + the signal
+        assert proc.returncode == 128 + sig and "interrupted" in one_line(err.decode())
 
 
 # -- 8: signals, OS errors, devices, non-finite losses ----------------------------------------
