@@ -371,8 +371,9 @@ def test_a_snapshot_left_next_to_a_manifest_is_removed_on_the_next_run(finished,
 
 
 def test_a_failing_figures_run_leaves_the_previous_outputs_whole(tmp_path, monkeypatch):
-    import repro.report as report
     from test_report import make_data
+
+    import repro.report as report
 
     data = make_data(tmp_path / "data", seeds=(0, 1))
     figures, tables = tmp_path / "figures", tmp_path / "tables"
