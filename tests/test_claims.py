@@ -178,8 +178,16 @@ def test_c3_and_c4_equal_hand_computed_values():
         seen += 1
     assert seen == 4
     # the synthetic proposed methods collide less, spread less, rise earlier and higher
-    c3 = table[table["claim"] == "C3"]
+    c3 = table[(table["claim"] == "C3") & ~table["measure"].str.startswith("CV")]
     assert (c3["mean_better"] < c3["mean_worse"]).all()
+    # ... but their reward's CV (SD / |mean|) is the same: the reward scales with A alone,
+    # which is why the report gives the CV beside the SD
+    n_late, odd = 401, 200
+    cv = np.sqrt((odd - n_late * (odd / n_late) ** 2) / (n_late - 1)) / (odd / n_late)
+    rows = table[table["measure"].str.startswith("CV")]
+    assert len(rows) == 2
+    assert list(rows["mean_better"]) == pytest.approx([cv, cv], rel=1e-12)
+    assert list(rows["mean_worse"]) == pytest.approx([cv, cv], rel=1e-12)
     rise = table[table["measure"].str.startswith("episode where")]
     assert list(rise["mean_better"]) == [R["dqn_gru_skip"] + 10 + 44, R["dqn_gru"] + 10 + 44]
 
