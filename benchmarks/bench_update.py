@@ -146,28 +146,18 @@ def _speedup(method: str) -> tuple[float, dict]:
     return ms["autograd"] / ms["fused"], ms
 
 
-def test_gru_update_speedup(benchmark):
-    ratio, ms = benchmark.pedantic(_speedup, args=("dqn_gru",), rounds=1, iterations=1)
-    RESULTS["update dqn_gru, 5 seeds, autograd (updates)"] = 1e3 / ms["autograd"]
-    RESULTS["update dqn_gru, 5 seeds, fused (updates)"] = 1e3 / ms["fused"]
-    line = f"gru update speedup vs autograd reference ({SEEDS} seeds): {ratio:.2f}x"
+@pytest.mark.parametrize("method", ["dqn_gru", "dqn"])
+def test_update_speedup(benchmark, method):
+    ratio, ms = benchmark.pedantic(_speedup, args=(method,), rounds=1, iterations=1)
+    RESULTS[f"update {method}, 5 seeds, autograd (updates)"] = 1e3 / ms["autograd"]
+    RESULTS[f"update {method}, 5 seeds, fused (updates)"] = 1e3 / ms["fused"]
+    kind = "gru" if method == "dqn_gru" else "mlp"
+    line = f"{kind} update speedup vs autograd reference ({SEEDS} seeds): {ratio:.2f}x"
     NOTES.append(line)
     print(line)
     for name, value in ms.items():
         if name not in ("autograd", "fused"):
-            NOTES.append(f"  gru lever '{name}': {ms['autograd'] / value:.2f}x vs autograd")
-
-
-def test_mlp_update_speedup(benchmark):
-    ratio, ms = benchmark.pedantic(_speedup, args=("dqn",), rounds=1, iterations=1)
-    RESULTS["update dqn, 5 seeds, autograd (updates)"] = 1e3 / ms["autograd"]
-    RESULTS["update dqn, 5 seeds, fused (updates)"] = 1e3 / ms["fused"]
-    line = f"mlp update speedup vs autograd reference ({SEEDS} seeds): {ratio:.2f}x"
-    NOTES.append(line)
-    print(line)
-    for name, value in ms.items():
-        if name not in ("autograd", "fused"):
-            NOTES.append(f"  mlp lever '{name}': {ms['autograd'] / value:.2f}x vs autograd")
+            NOTES.append(f"  {kind} lever '{name}': {ms['autograd'] / value:.2f}x vs autograd")
 
 
 @pytest.mark.skipif(not LEVERS, reason="REPRO_BENCH_LEVERS=1 times the levers")

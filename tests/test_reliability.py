@@ -3,14 +3,13 @@
 import os
 import pickle
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from cli_helpers import _cli
 
 from repro import artifacts
 from repro.agents.dqn import DQNAgent, NonFiniteError
@@ -30,17 +29,6 @@ ARGS = [
     "2",
     "--no-progress",
 ]
-
-
-def _cli(*args):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen(
-        [sys.executable, "-m", "repro", *args],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
 
 
 @pytest.mark.parametrize("method", ["dqn", "dqn_gru_skip"])

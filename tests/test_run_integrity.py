@@ -8,13 +8,13 @@ import os
 import shutil
 import signal
 import stat
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+from cli_helpers import _cli
 
 from repro import artifacts, runs
 from repro.__main__ import main
@@ -234,17 +234,6 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
 def test_duplicate_methods_are_refused(capsys, tmp_path):
     code, err = run_main(["reproduce", "--methods", "dqn,dqn", "--data", str(tmp_path)], capsys)
     assert code == 2 and "distinct" in one_line(err)
-
-
-def _cli(*args):
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen(
-        [sys.executable, "-m", "repro", *args],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
 
 
 def _alive(pid):

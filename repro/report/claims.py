@@ -108,36 +108,56 @@ def _verdict(diff_sign_matches: bool, p_holm: float, a: np.ndarray, b: np.ndarra
     return "contradicted" if p_holm < 0.05 else "opposite direction, not significant"
 
 
+def _compare(pairs, samples) -> list[dict]:
+    """Welch per pair (a, b) of per-seed samples, Holm over the pairs: a, b, mean_a, mean_b,
+    t, p, p_holm, cohens_d, n_a, n_b."""
+    rows = []
+    for a_name, b_name in pairs:
+        a, b = samples.get(a_name, np.array([])), samples.get(b_name, np.array([]))
+        t, p = stats.welch(a, b)
+        rows.append(
+            {
+                "a": a_name,
+                "b": b_name,
+                "mean_a": float(a.mean()) if a.size else math.nan,
+                "mean_b": float(b.mean()) if b.size else math.nan,
+                "t": t,
+                "p": p,
+                "cohens_d": stats.cohens_d(a, b),
+                "n_a": a.size,
+                "n_b": b.size,
+            }
+        )
+    for r, ph in zip(rows, stats.holm([r["p"] for r in rows]), strict=True):
+        r["p_holm"] = float(ph)
+    return rows
+
+
 def _family(claim, measure, episodes, samples, higher_is_better, pairs=PAIRS):
     rows = []
-    for better, worse in pairs:
-        a, b = samples.get(better, np.array([])), samples.get(worse, np.array([]))
-        t, p = stats.welch(a, b)
+    for c in _compare(pairs, samples):
+        diff = c["mean_a"] - c["mean_b"]
+        matches = (diff > 0) if higher_is_better else (diff < 0)
+        a, b = samples.get(c["a"], np.array([])), samples.get(c["b"], np.array([]))
         rows.append(
             {
                 "claim": claim,
                 "measure": measure,
                 "episodes": episodes,
-                "better": better,
-                "worse": worse,
-                "mean_better": float(a.mean()) if a.size else math.nan,
-                "mean_worse": float(b.mean()) if b.size else math.nan,
+                "better": c["a"],
+                "worse": c["b"],
+                "mean_better": c["mean_a"],
+                "mean_worse": c["mean_b"],
                 "paper_direction": ">" if higher_is_better else "<",
-                "t": t,
-                "p": p,
-                "cohens_d": stats.cohens_d(a, b),
-                "n_better": a.size,
-                "n_worse": b.size,
+                "t": c["t"],
+                "p": c["p"],
+                "p_holm": c["p_holm"],
+                "cohens_d": c["cohens_d"],
+                "n_better": c["n_a"],
+                "n_worse": c["n_b"],
+                "verdict": _verdict(bool(matches), c["p_holm"], a, b),
             }
         )
-    holm = stats.holm([r["p"] for r in rows])
-    for r, ph in zip(rows, holm, strict=True):
-        r["p_holm"] = float(ph)
-        diff = r["mean_better"] - r["mean_worse"]
-        matches = (diff > 0) if higher_is_better else (diff < 0)
-        a = samples.get(r["better"], np.array([]))
-        b = samples.get(r["worse"], np.array([]))
-        r["verdict"] = _verdict(bool(matches), r["p_holm"], a, b)
     return rows
 
 
@@ -225,36 +245,26 @@ ATTRIBUTION_COLUMNS = [
 
 
 def _attribution_family(measure, episodes, samples, pairs) -> list[dict]:
+    isolates = {(a, b): why for a, b, why in pairs}
     rows = []
-    for a_name, b_name, isolates in pairs:
-        a, b = samples.get(a_name, np.array([])), samples.get(b_name, np.array([]))
-        t, p = stats.welch(a, b)
+    for c in _compare([(a, b) for a, b, _ in pairs], samples):
+        a, b = samples.get(c["a"], np.array([])), samples.get(c["b"], np.array([]))
+        if math.isfinite(c["p_holm"]):
+            word = "higher" if c["mean_a"] > c["mean_b"] else "lower"
+            verdict = f"A {word}" if c["p_holm"] < 0.05 else "no significant difference"
+        elif a.size >= 2 and b.size >= 2 and np.ptp(a) == 0 and np.ptp(b) == 0:
+            verdict = "no difference (every seed equal)" if a[0] == b[0] else "no variance"
+        else:
+            verdict = "not testable"
         rows.append(
             {
                 "measure": measure,
                 "episodes": episodes,
-                "a": a_name,
-                "b": b_name,
-                "isolates": isolates,
-                "mean_a": float(a.mean()) if a.size else math.nan,
-                "mean_b": float(b.mean()) if b.size else math.nan,
-                "t": t,
-                "p": p,
-                "cohens_d": stats.cohens_d(a, b),
-                "n_a": a.size,
-                "n_b": b.size,
+                "isolates": isolates[(c["a"], c["b"])],
+                "verdict": verdict,
+                **c,
             }
         )
-    for r, ph in zip(rows, stats.holm([r["p"] for r in rows]), strict=True):
-        r["p_holm"] = float(ph)
-        a, b = samples.get(r["a"], np.array([])), samples.get(r["b"], np.array([]))
-        if math.isfinite(ph):
-            word = "higher" if r["mean_a"] > r["mean_b"] else "lower"
-            r["verdict"] = f"A {word}" if ph < 0.05 else "no significant difference"
-        elif a.size >= 2 and b.size >= 2 and np.ptp(a) == 0 and np.ptp(b) == 0:
-            r["verdict"] = "no difference (every seed equal)" if a[0] == b[0] else "no variance"
-        else:
-            r["verdict"] = "not testable"
     return rows
 
 
