@@ -26,7 +26,11 @@ def _committed(path: Path) -> bool:
 def test_make_figures_regenerates_the_committed_table(tmp_path):
     make_all(DATA, tmp_path / "figures", tmp_path / "tables")
     names = ["table_iv.csv", "claims.md"]
-    names += [n for n in ("skip_sweep.csv", "skip_sweep.md") if _committed(TABLES / n)]
+    names += [
+        n
+        for n in ("skip_sweep.csv", "skip_sweep.md", "conditions.csv", "conditions.md")
+        if _committed(TABLES / n)
+    ]
     for name in names:
         assert (tmp_path / "tables" / name).read_bytes() == (TABLES / name).read_bytes(), name
 
@@ -87,3 +91,31 @@ def test_retraining_with_other_checkpoints_reproduces_the_committed_runs():
         main = DATA / "runs" / "dqn" / curve.name
         for name in names:
             assert (curve / name).read_bytes() == (main / name).read_bytes(), (curve.name, name)
+
+
+@pytest.mark.skipif(
+    not _committed(DATA / "conditions" / "conditions.json"), reason="no committed sweep yet"
+)
+def test_a_committed_conditions_evaluation_is_what_the_current_code_computes(tmp_path):
+    # The sweep's cache is keyed on the evaluation code's hash; this recomputes committed
+    # files with the code as it is: the heading rule under high latency (where skip 10 fails)
+    # and a trained run under the ROS-Gazebo profile, on the first 20 of the 100 cases.
+    import json
+
+    import pandas as pd
+
+    from repro import conditions as C
+
+    for cond, source, method, seed, ckpt in (
+        ("ros_gazebo_C0.3", "baselines", "heading_rule_skip10", 0, 0),
+        ("ros_gazebo", "runs", "dqn_gru_skip", 0, 3000),
+    ):
+        condition = next(c for c in C.conditions() if c.name == cond)
+        run = None if source == "baselines" else str(DATA / "runs" / method / f"seed{seed}")
+        item = C.Item(condition, source, method, seed, ckpt, run)
+        committed = item.path(DATA)
+        spec = json.loads(committed.with_suffix(".json").read_text())
+        assert spec == C._spec(item, 100), "the committed sweep is stale for this code"
+        C.evaluate_item(item, str(tmp_path), 20)
+        fresh = pd.read_csv(item.path(tmp_path))
+        pd.testing.assert_frame_equal(fresh, pd.read_csv(committed).head(20))
