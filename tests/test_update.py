@@ -23,10 +23,10 @@ OBS, ACTIONS, HIDDEN, BATCH = 26, 5, 64, 32
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _nets(network: str, seeds: int, device: str = "cpu", perturb: bool = True):
+def _nets(network: str, seeds: int, device: str = "cpu", perturb: bool = True, history: int = 1):
     """Online, target (different from online, as after some training) and optimizer."""
     gens = [torch.Generator().manual_seed(10 + k) for k in range(seeds)]
-    online = StackedQNetwork(network, OBS, ACTIONS, HIDDEN, 0.2, gens)
+    online = StackedQNetwork(network, OBS, ACTIONS, HIDDEN, 0.2, gens, history)
     target = copy.deepcopy(online).requires_grad_(False)
     if perturb:  # non-zero biases and a target that lags: every term of the gradient is live
         g = torch.Generator().manual_seed(99)
@@ -86,6 +86,7 @@ CASES = [  # network, seeds, history, dropout masks
     ("mlp", 1, 1, False),
     ("mlp", 3, 1, False),
     ("mlp", 3, 1, True),
+    ("mlp", 3, 4, False),  # dqn_stack: the window's 4 observations concatenated (104 inputs)
     ("gru", 1, 4, False),
     ("gru", 3, 4, False),
     ("gru", 1, 1, False),
@@ -95,7 +96,7 @@ CASES = [  # network, seeds, history, dropout masks
 
 @pytest.mark.parametrize("network, seeds, history, dropout", CASES)
 def test_fused_gradients_match_autograd(network, seeds, history, dropout):
-    online, target, optimizer = _nets(network, seeds)
+    online, target, optimizer = _nets(network, seeds, history=history)
     batch = _batch(seeds, history)
     active = np.ones(seeds, dtype=bool)
     active[1:2] = False  # with 3 seeds one sits out: its gradient is zero in both

@@ -154,8 +154,10 @@ def _affine(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _mlp_forward(p: dict, windows: torch.Tensor, masks: torch.Tensor | None):
-    """StackedQNetwork's MLP forward (bias added after the product), and what backward needs."""
-    x0 = windows[:, :, -1, :]
+    """StackedQNetwork's MLP forward (bias added after the product), and what backward needs:
+    the window's observations concatenated (history 1: the observation itself)."""
+    s, b, hist, d = windows.shape
+    x0 = windows.reshape(s, b, hist * d)
     h1 = torch.relu(_affine(x0, p["w1"], p["b1"]))
     h2 = torch.relu(_affine(h1, p["w2"], p["b2"]))
     h2d = h2 * masks if masks is not None else h2
