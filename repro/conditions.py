@@ -23,11 +23,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing as mp
+import os
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from repro import artifacts
+from repro import artifacts, lifecycle
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
 HEADING_RULES = {"heading_rule": 1, "heading_rule_skip10": 10}
@@ -229,7 +231,14 @@ def run_sweep(
         total=len(todo), unit="eval", desc="conditions", file=sys.stderr, disable=not progress
     )
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    # Workers die with this process (their files are written atomically: a kill loses only
+    # the evaluations in flight, which a rerun computes).
+    with ProcessPoolExecutor(
+        max_workers=jobs,
+        mp_context=ctx,
+        initializer=lifecycle.die_with_parent,
+        initargs=(os.getpid(), signal.SIGKILL),
+    ) as pool:
         futures = [pool.submit(evaluate_item, it, str(data), eval_episodes) for it in todo]
         for f in as_completed(futures):
             f.result()
