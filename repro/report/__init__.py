@@ -132,7 +132,7 @@ def _make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
     # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
     for sub in regime_dirs(data_dir):
-        sub_warnings = make_all(sub, Path(figures_dir) / sub.name, tables_dir / sub.name)
+        sub_warnings = _make_all(sub, Path(figures_dir) / sub.name, tables_dir / sub.name)
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
