@@ -18,7 +18,6 @@ of the recording is held 1.5 s longer so the outcome can be read (an MP4 has no 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import sys
@@ -103,33 +102,17 @@ def policy_source(
     source.task = with_task_overrides(source.task, stage=stage, profile=profile)
     if stage is not None:
         source.label += f", stage {stage}"
-    if getattr(source.task, "profile", "ideal") != "ideal":
+    if source.task.profile != "ideal":
         source.label += f", profile {source.task.profile}"
     return source
 
 
 def with_task_overrides(task, stage: int | None = None, profile: str | None = None):
-    """``task`` with another stage and/or env profile (when this env has profiles)."""
-    from repro.config import ConfigError
+    """``task`` with another stage and/or env profile (validated as any TaskConfig)."""
+    from repro.config import _replace
 
-    changes: dict = {}
-    if stage is not None:
-        changes["stage"] = stage
-    if profile is not None:
-        names = {f.name for f in dataclasses.fields(task)}
-        if "profile" in names:
-            changes["profile"] = profile
-        elif profile != "ideal":
-            raise ConfigError(
-                f"this version of repro.env has no profiles: --profile {profile!r} is not "
-                "known (only the default 'ideal' behaviour exists)"
-            )
-    if not changes:
-        return task
-    try:
-        return dataclasses.replace(task, **changes)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(str(e)) from None
+    changes = {k: v for k, v in (("stage", stage), ("profile", profile)) if v is not None}
+    return _replace(task, changes, "task") if changes else task
 
 
 def play(

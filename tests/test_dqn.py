@@ -8,7 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from repro.agents.dqn import DQNAgent, td_targets
+from repro.agents.dqn import DQNAgent
+from repro.agents.update import td_targets
 from repro.config import METHODS, AgentConfig, ConfigError, make_run_config
 
 OBS = 26

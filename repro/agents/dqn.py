@@ -35,7 +35,7 @@ from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
 from repro.agents.policy import History, skip_or_decide
 from repro.agents.replay import ReplayMemory
-from repro.agents.update import DQNUpdate, td_targets  # noqa: F401 (td_targets: re-exported)
+from repro.agents.update import DQNUpdate
 from repro.config import AgentConfig
 
 AGENT_STREAM = 1  # SeedSequence stream ids: each consumer of a seed gets its own stream

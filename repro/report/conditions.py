@@ -42,10 +42,10 @@ def reference_rows(data_dir: str | Path, condition: str) -> pd.DataFrame:
     Table IV's reference rows; empty when the sweep has not been run."""
     if not has_conditions(data_dir):
         return pd.DataFrame(columns=COLUMNS)
-    seeds = per_seed(data_dir)
+    seeds = per_seed(data_dir, only=condition)
     if seeds.empty:
         return pd.DataFrame(columns=COLUMNS)
-    seeds = seeds[(seeds["condition"] == condition) & seeds["method"].isin(BASELINES)]
+    seeds = seeds[seeds["method"].isin(BASELINES)]
     return conditions_table(data_dir, seeds)
 
 
@@ -74,11 +74,14 @@ def label(method: str) -> str:
     return method_label(method)
 
 
-def per_seed(data_dir: str | Path) -> pd.DataFrame:
-    """One row per (condition, method, seed, checkpoint) evaluation file."""
+def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
+    """One row per (condition, method, seed, checkpoint) evaluation file (of the condition
+    ``only``, when given)."""
     root = Path(data_dir) / "conditions"
     rows = []
     for cond in condition_list(data_dir):
+        if only is not None and cond["name"] != only:
+            continue
         for f in sorted((root / cond["name"]).glob("*/*/seed*/eval_*.csv")):
             ev = read_csv_checked(f, EVAL_COLUMNS)
             seed_dir, method_dir, source_dir = f.parent, f.parent.parent, f.parent.parent.parent
