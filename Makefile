@@ -10,6 +10,10 @@ EPISODES      ?=
 CHECKPOINTS   ?= 500,1000,3000
 EVAL_EPISODES ?= 100
 JOBS          ?= 2
+# The gradient step of every grid target (repro.agents.update): auto = the fused, compiled
+# step where a C++ compiler exists (1.3x the GRU update, 2x the MLP's), else autograd. The
+# path each run used is in its manifest (versions.update); a resume refuses another path.
+UPDATE        ?= auto
 DATA          ?= data
 # The task regime: PROFILE=ros_gazebo and/or STAGE=2|3 train into their own data directory
 # (data/ros_gazebo, data/ros_gazebo_stage2, data/ideal_stage3, ...); the default grid (ideal,
@@ -42,7 +46,7 @@ reproduce: $(STAMP)
 	$(PY) -m repro reproduce --methods $(METHODS) --num-seeds $(SEEDS) \
 	  $(if $(EPISODES),--episodes $(EPISODES)) --checkpoints $(CHECKPOINTS) \
 	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(RUN_DATA) \
-	  --profile $(PROFILE) --stage $(STAGE)
+	  --profile $(PROFILE) --stage $(STAGE) --update $(UPDATE)
 	$(MAKE) figures
 
 # Ablations (not in the paper): dropout, history without recurrence, skipping without the
@@ -60,6 +64,7 @@ screen: $(STAMP)
 	for s in 2 3; do \
 	  $(PY) -m repro reproduce --methods $(METHODS) --seeds $(SCREEN_SEEDS) --checkpoints 500 \
 	    --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo --stage $$s \
+	    --update $(UPDATE) \
 	    --data $(DATA)/screen/ros_gazebo_stage$$s || exit 1; \
 	done
 	$(MAKE) figures
@@ -84,7 +89,8 @@ skip-sweep: $(STAMP)
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
 	    --num-seeds $(SEEDS) --checkpoints 500 --eval-episodes $(EVAL_EPISODES) \
-	    --jobs $(JOBS) --data $(DATA)/supplementary/skip_sweep/skip$$k || exit 1; \
+	    --jobs $(JOBS) --update $(UPDATE) --data $(DATA)/supplementary/skip_sweep/skip$$k \
+	    || exit 1; \
 	done
 	$(MAKE) figures
 
@@ -96,7 +102,7 @@ CURVE_SEEDS  ?= 0-4
 checkpoint-curve: $(STAMP)
 	$(PY) -m repro reproduce --methods $(CURVE_METHOD) --seeds $(CURVE_SEEDS) \
 	  --checkpoints $(shell seq -s, 100 100 3000) --eval-episodes $(EVAL_EPISODES) \
-	  --jobs $(JOBS) --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
+	  --jobs $(JOBS) --update $(UPDATE) --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
 	$(MAKE) figures
 
 figures: $(STAMP)

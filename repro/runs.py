@@ -393,8 +393,12 @@ def save_snapshot(
     env_state: dict,
     rows: list,
     timing: list,
+    update: str | None = None,
 ) -> None:
     """A seed's full state at an episode boundary: new replay rows as a chunk, then state.pt.
+
+    ``update`` is the gradient step's numeric path (``DQNUpdate.info``): a resume under
+    another one would mix two roundings in one run, so ``load_snapshot`` refuses it.
 
     state.pt is written last and names every chunk with its checksum, so a kill at any point
     leaves either the previous snapshot or the new one, never a mix.
@@ -424,6 +428,7 @@ def save_snapshot(
     state = {
         "config": config.to_json(),
         "code": CODE_VERSION,
+        "update": update,
         "seed": seed,
         "episode": len(rows),
         "agent": agent_state,
@@ -457,8 +462,9 @@ def has_snapshot(directory: Path) -> bool:
     return (directory / "snapshot" / "state.pt").exists()
 
 
-def load_snapshot(directory: Path, config: RunConfig, replay) -> dict:
-    """Refills ``replay`` from the snapshot's chunks; returns the rest of the saved state:
+def load_snapshot(directory: Path, config: RunConfig, replay, update: str | None = None) -> dict:
+    """Refills ``replay`` from the snapshot's chunks (refusing another config, code version or,
+    when both are known, ``update`` path); returns the rest of the saved state:
     ``agent`` (for ``DQNAgent.load_seed_state``), ``env`` (for ``repro.env.set_state``),
     ``rows`` and ``timing`` (the episode logs so far)."""
     snap = directory / "snapshot"
@@ -466,6 +472,8 @@ def load_snapshot(directory: Path, config: RunConfig, replay) -> dict:
     diff = config_differences(json.loads(state["config"]), config)
     if state.get("code") != CODE_VERSION:
         diff.append(f"code version {state.get('code')} -> {CODE_VERSION}")
+    if update is not None and state.get("update") not in (None, update):
+        diff.append(f"update {state['update']!r} -> {update!r} (resume with the first)")
     if diff:
         raise RunConflict(
             f"{snap / 'state.pt'}: snapshot differs from this run ({'; '.join(diff)}); "

@@ -183,7 +183,7 @@ def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory:
     )
     run = SeedRun(seed=seed, dir=directory, env=env)
     if runs.has_snapshot(directory):
-        state = runs.load_snapshot(directory, config, agent.replays[k])
+        state = runs.load_snapshot(directory, config, agent.replays[k], agent.update.info)
         agent.load_seed_state(k, state["agent"])
         nav.set_state(env, state["env"])
         run.rows, run.timing = state["rows"], state["timing"]
@@ -230,6 +230,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
             nav.get_state(run.env),
             run.rows,
             run.timing,
+            agent.update.info,
         )
 
 

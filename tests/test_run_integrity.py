@@ -90,6 +90,18 @@ def test_a_bit_flip_anywhere_in_the_snapshot_state_is_refused(tmp_path):
     artifacts.verify_run(d2)
 
 
+def test_a_resume_under_another_update_path_is_refused(tmp_path, monkeypatch):
+    # The fused step rounds differently from autograd: one run must not mix the two.
+    monkeypatch.setenv("REPRO_COMPILE", "0")  # fused-eager: no compile in the test
+    cfg = fast(episodes=6, checkpoints=(6,))
+    d = interrupted(cfg, tmp_path)
+    with pytest.raises(RunConflict, match=r"update 'autograd .*' -> 'fused-eager"):
+        train(cfg, [0], tmp_path, progress=False, update="fused")
+    (d2,) = train(cfg, [0], tmp_path, progress=False, update="autograd")
+    manifest = json.loads((d2 / "manifest.json").read_text())
+    assert d2 == d and manifest["versions"]["update"] == f"autograd torch {torch.__version__} cpu"
+
+
 # -- 2: checkpoints ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
