@@ -15,13 +15,14 @@ JOBS          ?= 2
 # path each run used is in its manifest (versions.update); a resume refuses another path.
 UPDATE        ?= auto
 DATA          ?= data
-# The task regime: PROFILE=ros_gazebo and/or STAGE=2|3 train into their own data directory
-# (data/ros_gazebo, data/ros_gazebo_stage2, data/ideal_stage3, ...); the default grid (ideal,
-# stage 1) stays in data/runs.
-PROFILE       ?= ideal
+# The task regime. With no PROFILE, make reproduce trains both stage-1 regimes: the paper's
+# ROS-Gazebo loop first (data/ros_gazebo), then the ideal task (data/runs). PROFILE=ideal or
+# ros_gazebo and/or STAGE=2|3 train one regime into its own data directory (data/ros_gazebo,
+# data/ros_gazebo_stage2, data/ideal_stage3, ...; the ideal stage 1 stays in data/runs).
+PROFILE       ?=
 STAGE         ?= 1
-REGIME        := $(if $(filter-out ideal,$(PROFILE)),$(PROFILE))$(if $(filter-out 1,$(STAGE)),$(if $(filter-out ideal,$(PROFILE)),_,ideal_)stage$(STAGE))
-RUN_DATA      := $(if $(REGIME),$(DATA)/$(REGIME),$(DATA))
+REGIME_PROFILES := $(or $(PROFILE),ros_gazebo ideal)
+regime_data    = $(DATA)$(if $(filter-out ideal,$(1)),/$(1)$(if $(filter-out 1,$(STAGE)),_stage$(STAGE)),$(if $(filter-out 1,$(STAGE)),/ideal_stage$(STAGE)))
 FIGURES       ?= figures
 TABLES        ?= paper_tables
 # The report quotes paper_tables/: refreshed only when the tables are the committed ones.
@@ -43,17 +44,17 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(PY) -m repro reproduce --methods $(METHODS) --num-seeds $(SEEDS) \
-	  $(if $(EPISODES),--episodes $(EPISODES)) --checkpoints $(CHECKPOINTS) \
-	  --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --data $(RUN_DATA) \
-	  --profile $(PROFILE) --stage $(STAGE) --update $(UPDATE)
+	$(foreach p,$(REGIME_PROFILES),$(PY) -m repro reproduce --methods $(METHODS) \
+	  --num-seeds $(SEEDS) $(if $(EPISODES),--episodes $(EPISODES)) \
+	  --checkpoints $(CHECKPOINTS) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) \
+	  --data $(call regime_data,$(p)) --profile $(p) --stage $(STAGE) --update $(UPDATE) &&) true
 	$(MAKE) figures
 
 # Ablations (not in the paper): dropout, history without recurrence, skipping without the
-# GRU; the same grid, into the same data/runs/ (or a regime's directory).
+# GRU; the ideal task's grid, into the same data/runs/ (or PROFILE/STAGE's directory).
 ABLATIONS ?= dqn_nodrop,dqn_stack,dqn_skip
 ablations: $(STAMP)
-	$(MAKE) reproduce METHODS=$(ABLATIONS)
+	$(MAKE) reproduce METHODS=$(ABLATIONS) PROFILE=$(or $(PROFILE),ideal)
 
 # The second reproduction's obstacle stages (issue 17). The screen (exploratory): the paper's
 # methods in the ROS-Gazebo loop on stages 2 and 3, seeds 100-102, 500 episodes; make figures

@@ -19,20 +19,32 @@ def _committed(path: Path) -> bool:
     return out.returncode == 0
 
 
+def _ls(*patterns: str) -> list[str]:
+    out = subprocess.run(
+        ["git", "ls-files", *patterns], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    return out.stdout.split()
+
+
 @pytest.mark.skipif(
     not _committed(TABLES / "table_iv.csv"),
     reason="no committed results yet (issue 7 commits them)",
 )
-def test_make_figures_regenerates_the_committed_table(tmp_path):
-    make_all(DATA, tmp_path / "figures", tmp_path / "tables")
-    names = ["table_iv.csv", "claims.md"]
-    names += [
-        n
-        for n in ("skip_sweep.csv", "skip_sweep.md", "conditions.csv", "conditions.md")
-        if _committed(TABLES / n)
-    ]
-    for name in names:
-        assert (tmp_path / "tables" / name).read_bytes() == (TABLES / name).read_bytes(), name
+def test_make_figures_regenerates_every_committed_table_and_figure(tmp_path, monkeypatch):
+    # From the committed data alone (a run in progress in this checkout must not count), at
+    # the same relative path as `make figures` (the tables name their data directory).
+    for name in _ls("data"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes((ROOT / name).read_bytes())
+    monkeypatch.chdir(tmp_path)
+    make_all(Path("data"), Path("out/figures"), Path("out/paper_tables"))
+    made = {
+        str(p.relative_to(tmp_path / "out")) for p in (tmp_path / "out").rglob("*") if p.is_file()
+    }
+    committed = [n for n in _ls("paper_tables", "figures") if not n.startswith("figures/gifs/")]
+    assert sorted(made) == sorted(committed)  # nothing committed is stale or missing
+    for name in committed:
+        assert (tmp_path / "out" / name).read_bytes() == (ROOT / name).read_bytes(), name
 
 
 @pytest.mark.skipif(

@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import conditions, screen, stats, sweep
+from repro.report import conditions, mechanism, regimes, screen, stats, sweep
 from repro.report.claims import (
     attribution_markdown,
     attribution_table,
@@ -81,7 +81,11 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     return warnings
 
 
-def _make_all(data_dir, figures_dir, tables_dir) -> list[str]:
+def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
+    """One grid's outputs, then its regimes' (``collected`` gathers each grid's claims for
+    the short answer, which the top-level call writes)."""
+    top = collected is None
+    collected = [] if top else collected
     ds = load(data_dir)
     warnings = list(ds.warnings)
     for w in warnings:
@@ -97,6 +101,8 @@ def _make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings, references)
     )
     claims = claims_table(ds, per_seed)
+    name = reference_condition(data_dir)
+    collected.append(regimes.Regime(name, ds, per_seed, claims, references))
     attribution = attribution_table(ds, per_seed)
     claims_text = claims_markdown(claims)
     if len(attribution):
@@ -126,19 +132,29 @@ def _make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         )
         import matplotlib.pyplot as plt
 
+        means, slopes = mechanism.skip_latency_tables(seeds)
+        if len(slopes):
+            atomic_write_text(tables_dir / "skip_latency.csv", mechanism.skip_latency_csv(means))
+            atomic_write_text(
+                tables_dir / "skip_latency.md", mechanism.skip_latency_markdown(means, slopes)
+            )
         fig = conditions.conditions_figure(data_dir, ctable, seeds)
         save_figure(fig, Path(figures_dir) / "conditions.png")
         plt.close(fig)
     # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
     # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
     for sub in regime_dirs(data_dir):
-        sub_warnings = _make_all(sub, Path(figures_dir) / sub.name, tables_dir / sub.name)
+        sub_warnings = _make_all(
+            sub, Path(figures_dir) / sub.name, tables_dir / sub.name, collected
+        )
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
+    if top:
+        atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):
         if sub.is_dir():
             out = Path("supplementary") / sub.name
-            sub_warnings = _make_all(sub, Path(figures_dir) / out, tables_dir / out)
+            sub_warnings = _make_all(sub, Path(figures_dir) / out, tables_dir / out, [])
             warnings += [f"{out}: {w}" for w in sub_warnings]
     return warnings

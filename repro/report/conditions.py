@@ -103,6 +103,30 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
+    """The table's methods by training source (``runs``, ``ros_gazebo/runs``, ...), in
+    order, each group led by the heading rules (shown with every source)."""
+    rules = [m for m in methods if m in BASELINES]
+    sources = dict.fromkeys(m.rpartition("/")[0] or "runs" for m in methods if m not in rules)
+    if not sources:
+        return [("baselines", rules)] if rules else []
+    return [
+        (
+            src,
+            rules
+            + [m for m in methods if m not in rules and (m.rpartition("/")[0] or "runs") == src],
+        )
+        for src in sources
+    ]
+
+
+def source_title(source: str) -> str:
+    if source == "baselines":
+        return "The heading rule"
+    where = "the ideal task, stage 1" if source == "runs" else f"`{source.removesuffix('/runs')}`"
+    return f"Trained in {where} (`data/{source}`)"
+
+
 def _method_order(method: str) -> tuple:
     if method in BASELINES:
         return (0, BASELINES.index(method), "")
@@ -178,14 +202,17 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
         + (", ".join(f"`{w}`" for w in weak) if weak else "nowhere in this list")
         + "."
     )
-    lines += ["", "| condition | " + " | ".join(label(m) for m in methods) + " |"]
-    lines.append("|---|" + "---:|" * len(methods))
-    for c in conds:
-        cells = []
-        for m in methods:
-            r = success.get((c["name"], m))
-            cells.append("" if r is None else _pct(r.success_rate))
-        lines.append(f"| `{c['name']}` | " + " | ".join(cells) + " |")
+    for source, group in source_groups(methods):
+        lines += ["", f"### {source_title(source)}", ""]
+        names = [method_label(m.rpartition("/")[2]) for m in group]  # the heading says the source
+        lines += ["| condition | " + " | ".join(names) + " |"]
+        lines.append("|---|" + "---:|" * len(group))
+        for c in conds:
+            cells = []
+            for m in group:
+                r = success.get((c["name"], m))
+                cells.append("" if r is None else _pct(r.success_rate))
+            lines.append(f"| `{c['name']}` | " + " | ".join(cells) + " |")
     lines += ["", "Conditions:", ""]
     for c in conds:
         lines.append(f"- `{c['name']}`: {c['description']}")
@@ -204,28 +231,37 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame, seeds: pd.DataF
     from repro.report.figures import method_color
 
     conds = [c["name"] for c in condition_list(data_dir)]
-    methods = sorted(table["method"].unique(), key=_method_order)
-    fig, ax = plt.subplots(figsize=(11, 0.32 * len(conds) + 1.8), layout="constrained")
-    width = 0.8 / max(1, len(methods))
-    for j, m in enumerate(methods):
-        color = "black" if m == "heading_rule" else "0.5" if m in BASELINES else method_color(m)
-        marker = "s" if m in BASELINES else "o"
-        for i, c in enumerate(conds):
-            y = i + (j - (len(methods) - 1) / 2) * width
-            sel = table[(table["condition"] == c) & (table["method"] == m)]
-            if sel.empty:
-                continue
-            s = seeds[(seeds["condition"] == c) & (seeds["method"] == m)]
-            ax.scatter(s["success_rate"], [y] * len(s), s=8, color=color, alpha=0.45, lw=0)
-            ax.scatter(
-                sel["success_rate"], [y], s=36, color=color, marker=marker,
-                label=label(m) if i == 0 else None, edgecolor="white", lw=0.5,
-            )  # fmt: skip
-    ax.set_yticks(range(len(conds)), conds, fontsize=8)
-    ax.invert_yaxis()
-    ax.set_xlim(-0.03, 1.03)
-    ax.axvline(WEAK_RULE, color="0.8", lw=0.8, ls="--", zorder=0)
-    ax.set_xlabel("success rate (100 fixed cases; dots: seeds, marker: mean)")
-    ax.set_title("Conditions sweep (evaluation only): success rate per condition", fontsize=10)
-    fig.legend(loc="outside lower center", ncol=min(4, len(methods)), fontsize=8)
+    groups = source_groups(sorted(table["method"].unique(), key=_method_order))
+    fig, axes = plt.subplots(
+        1, len(groups), figsize=(4.2 * len(groups) + 2.8, 0.32 * len(conds) + 1.8),
+        sharey=True, squeeze=False, layout="constrained",
+    )  # fmt: skip
+    for ax, (source, methods) in zip(axes[0], groups, strict=True):
+        width = 0.8 / max(1, len(methods))
+        for j, m in enumerate(methods):
+            bare = m.rpartition("/")[2]
+            color = (
+                "black" if m == "heading_rule" else "0.5" if m in BASELINES else method_color(bare)
+            )
+            marker = "s" if m in BASELINES else "o"
+            for i, c in enumerate(conds):
+                y = i + (j - (len(methods) - 1) / 2) * width
+                sel = table[(table["condition"] == c) & (table["method"] == m)]
+                if sel.empty:
+                    continue
+                s = seeds[(seeds["condition"] == c) & (seeds["method"] == m)]
+                ax.scatter(s["success_rate"], [y] * len(s), s=8, color=color, alpha=0.45, lw=0)
+                ax.scatter(
+                    sel["success_rate"], [y], s=36, color=color, marker=marker,
+                    label=method_label(bare) if i == 0 else None, edgecolor="white", lw=0.5,
+                )  # fmt: skip
+        ax.set_yticks(range(len(conds)), conds, fontsize=8)
+        ax.set_xlim(-0.03, 1.03)
+        ax.axvline(WEAK_RULE, color="0.8", lw=0.8, ls="--", zorder=0)
+        ax.set_xlabel("success rate (dots: seeds, marker: mean)", fontsize=8)
+        ax.set_title(source_title(source).replace("`", ""), fontsize=9)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), fontsize=7, ncol=2)
+    axes[0][0].invert_yaxis()
+    fig.suptitle("Conditions sweep (evaluation only): success rate per condition, 100 fixed cases",
+                 fontsize=10)  # fmt: skip
     return fig

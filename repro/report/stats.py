@@ -18,6 +18,7 @@ __all__ = [
     "cohens_d",
     "detectable_effect_size",
     "holm",
+    "one_sample",
     "power_two_sample",
     "probability_of_improvement",
     "required_seeds",
@@ -77,6 +78,17 @@ def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     with warnings.catch_warnings():  # one constant group: the moment warning is spurious
         warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
         res = stats.ttest_ind(x, y, equal_var=False)
+    return (float(res.statistic), float(res.pvalue))
+
+
+def one_sample(a: Sequence[float], value: float) -> tuple[float, float]:
+    """Two-sided one-sample t-test of mean(a) against a fixed ``value``
+    (``scipy.stats.ttest_1samp``): (t, p), t > 0 when mean(a) > value. (nan, nan) with
+    fewer than 2 values or none varying (the report then states the fact instead)."""
+    x = _clean(a)
+    if x.size < 2 or np.ptp(x) == 0 or not math.isfinite(value):
+        return (math.nan, math.nan)
+    res = stats.ttest_1samp(x, value)
     return (float(res.statistic), float(res.pvalue))
 
 

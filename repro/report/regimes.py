@@ -1,0 +1,164 @@
+"""The short answer across training regimes (``paper_tables/short_answer.md``).
+
+A regime is one grid: the default ``<data>/runs`` (the ideal task, stage 1) and each
+``<data>/<regime>/runs`` (``ros_gazebo``: the paper's loop; ``ros_gazebo_stage<N>``: the
+paper's loop with obstacles). For each, ``claims.claims_table`` already decides every claim;
+this module puts the decisions side by side (the last checkpoint for C1/C2, everything for
+C3/C4) and adds what the memoryless heading rule gets in the regime's own task, with a test
+of each paper method's success against it.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from repro.report import stats
+from repro.report.data import Dataset
+from repro.schema import PAPER_METHODS, method_label
+
+VERDICT_WORDS = {
+    "supported": "**holds**",
+    "contradicted": "**contradicted**",
+    "paper's direction, not significant": "n.s., paper's direction",
+    "opposite direction, not significant": "n.s., opposite direction",
+    "no difference (every seed equal)": "equal (every seed)",
+}
+
+
+@dataclass
+class Regime:
+    name: str  # "ideal" for the default grid, else the regime directory's name
+    ds: Dataset
+    per_seed: pd.DataFrame  # tables.per_seed_eval
+    claims: pd.DataFrame  # claims.claims_table
+    references: pd.DataFrame  # conditions.reference_rows of the regime's own condition
+
+
+def regime_title(name: str) -> str:
+    """A column header: what the regime's task is."""
+    m = re.fullmatch(r"(ideal|ros_gazebo)(?:_stage(\d))?", name)
+    if not m:
+        return name
+    loop = "ideal task" if m.group(1) == "ideal" else "paper's loop"
+    stage = m.group(2) or "1"
+    return f"{loop}, stage {stage}" + (" (obstacles)" if stage != "1" else "")
+
+
+def _num(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.3g}"
+
+
+def _cell(r) -> str:
+    verdict = VERDICT_WORDS.get(r.verdict, r.verdict)
+    means = f"{_num(r.mean_better)} vs {_num(r.mean_worse)}"
+    if math.isfinite(r.p_holm):
+        return f"{verdict}: {means}, d = {r.cohens_d:.2g}, p = {r.p_holm:.2g}"
+    return f"{verdict}: {means}"
+
+
+def _claim_rows(regime: Regime) -> dict[tuple, str]:
+    """(claim, measure, episodes, better, worse) -> cell, for the short answer's rows."""
+    claims = regime.claims
+    last = max(regime.ds.checkpoints) if regime.ds.checkpoints else None
+    keep = ~claims["claim"].isin(["C1", "C2"]) | (claims["episodes"] == last)
+    out = {}
+    for r in claims[keep].itertuples():
+        episodes = "last" if r.claim in ("C1", "C2") else r.episodes
+        out[(r.claim, r.measure, episodes, r.better, r.worse, r.paper_direction)] = _cell(r)
+    return out
+
+
+def rule_rows(regime: Regime) -> pd.DataFrame:
+    """Each paper method's per-seed success at the last checkpoint against the heading rule
+    (skip 1) in the regime's own task: one-sample t-test, Holm over the methods."""
+    cols = ["method", "episodes", "seeds", "mean", "rule", "t", "p", "p_holm", "verdict"]
+    ref = regime.references
+    rule = ref.loc[ref["method"] == "heading_rule", "success_rate"] if len(ref) else []
+    if len(rule) == 0 or not regime.ds.checkpoints or regime.per_seed.empty:
+        return pd.DataFrame(columns=cols)
+    value, last = float(rule.iloc[0]), max(regime.ds.checkpoints)
+    at = regime.per_seed[regime.per_seed["episodes"] == last]
+    rows = []
+    for method in [m for m in PAPER_METHODS if m in set(at["method"])]:
+        sr = at.loc[at["method"] == method, "success_rate"].to_numpy(dtype=float)
+        t, p = stats.one_sample(sr, value)
+        rows.append(dict(method=method, episodes=last, seeds=sr.size, mean=sr.mean(), rule=value,
+                         t=t, p=p))  # fmt: skip
+    for r, ph in zip(rows, stats.holm([r["p"] for r in rows]), strict=True):
+        r["p_holm"] = float(ph)
+        if math.isfinite(ph):
+            word = "above" if r["mean"] > value else "below"
+            r["verdict"] = f"**{word} the rule**" if ph < 0.05 else "n.s."
+        elif r["seeds"] >= 2 and r["mean"] == value:
+            r["verdict"] = "equal (every seed)"
+        else:
+            r["verdict"] = "not testable"
+    return pd.DataFrame(rows, columns=cols)
+
+
+def _pct(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{100 * x:.0f}%"
+
+
+def short_answer_markdown(regimes: list[Regime]) -> str:
+    titles = [regime_title(r.name) for r in regimes]
+    lines = [
+        "# Short answer: each claim of the paper in each training regime",
+        "",
+        "One column per grid (`data/runs`, `data/<regime>/runs`). C1/C2 at each grid's last "
+        "checkpoint (the others: `claims.md` of the regime); C3/C4 over training. A cell is "
+        "the verdict, the two means (expected better vs expected worse), Cohen's d and the "
+        "Holm-corrected p of Welch's t-test over seeds (`claims.md`); **holds** needs the "
+        "paper's direction at Holm p < 0.05. The heading rule is the memoryless "
+        "`a = clip(2 - round(phi / (pi/8)), 0, 4)` in the grid's own task (conditions sweep, "
+        "`make conditions`). Generated by `make figures` (`repro/report/regimes.py`).",
+        "",
+        "| claim | measure | paper expects | " + " | ".join(titles) + " |",
+        "|---|---|---|" + "---|" * len(regimes),
+    ]
+    cells = [_claim_rows(r) for r in regimes]
+    keys = list(dict.fromkeys(k for c in cells for k in c))
+    for key in keys:
+        claim, measure, episodes, better, worse, direction = key
+        what = f"{measure}, last checkpoint" if claim in ("C1", "C2") else measure
+        what = what.replace("|", "\\|")  # a pipe would end the cell
+        row = [claim, what, f"`{better}` {direction} `{worse}`"]
+        lines.append("| " + " | ".join(row + [c.get(key, "") for c in cells]) + " |")
+    lines += ["", "What a memoryless rule gets, and whether a learned method beats it:", ""]
+    lines += ["| | " + " | ".join(titles) + " |", "|---|" + "---|" * len(regimes)]
+    for rule in ("heading_rule", "heading_rule_skip10"):
+        row = []
+        for r in regimes:
+            sel = r.references[r.references["method"] == rule] if len(r.references) else []
+            if len(sel) == 0:
+                row.append("not run")
+                continue
+            s = sel.iloc[0]
+            time = "-" if not np.isfinite(s.time_to_goal_s) else f"{s.time_to_goal_s:.2f} s"
+            row.append(f"{_pct(s.success_rate)} success, {time} to goal")
+        lines.append(f"| {method_label(rule)} | " + " | ".join(row) + " |")
+    tests = [rule_rows(r) for r in regimes]
+    for method in PAPER_METHODS:
+        row = []
+        for t in tests:
+            sel = t[t["method"] == method]
+            if sel.empty:
+                row.append("")
+                continue
+            s = sel.iloc[0]
+            p = f", p = {s.p_holm:.2g}" if math.isfinite(s.p_holm) else ""
+            row.append(f"{s.verdict}: {_pct(s['mean'])} vs {_pct(s.rule)}{p}")
+        lines.append(f"| `{method}` vs the rule (success) | " + " | ".join(row) + " |")
+    lines += [
+        "",
+        "Against the rule: one-sample t-test of the per-seed success rates at the last "
+        "checkpoint against the rule's (one deterministic policy), Holm over the three methods "
+        "of a regime.",
+        "",
+    ]
+    return "\n".join(lines)
