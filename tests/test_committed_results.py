@@ -1,7 +1,9 @@
 """The committed results regenerate: `make figures` on the committed data/ writes exactly
 the committed paper_tables/table_iv.csv (and claims.md)."""
 
+import io
 import subprocess
+import tarfile
 from pathlib import Path
 
 import pytest
@@ -31,11 +33,12 @@ def _ls(*patterns: str) -> list[str]:
     reason="no committed results yet (issue 7 commits them)",
 )
 def test_make_figures_regenerates_every_committed_table_and_figure(tmp_path, monkeypatch):
-    # From the committed data alone (a run in progress in this checkout must not count), at
+    # From the committed data alone (HEAD's: a run in progress in this checkout must not count), at
     # the same relative path as `make figures` (the tables name their data directory).
-    for name in _ls("data"):
-        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / name).write_bytes((ROOT / name).read_bytes())
+    archive = subprocess.run(
+        ["git", "archive", "HEAD", "data"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
+    tarfile.open(fileobj=io.BytesIO(archive)).extractall(tmp_path, filter="data")
     monkeypatch.chdir(tmp_path)
     make_all(Path("data"), Path("out/figures"), Path("out/paper_tables"))
     made = {
