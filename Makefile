@@ -31,7 +31,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce ablations screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce reproduce-all ablations screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -74,6 +74,17 @@ obstacles: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
 	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
 	  STAGE=$$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
+
+# Every grid of the second reproduction (issue 17), in its order, then the sweep and the
+# figures: both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
+# the chosen obstacle stage (6 methods), the conditions sweep. Resumable: rerun until done.
+# About 15-17 h on 2 cores (README, Speed).
+reproduce-all: $(STAMP)
+	$(MAKE) reproduce
+	$(MAKE) ablations
+	$(MAKE) screen
+	$(MAKE) obstacles
+	$(MAKE) conditions
 
 # Evaluation only: every finished run (at its last checkpoint) and the heading rule under the
 # fixed list of conditions (repro/conditions.py); cached, so a rerun adds only what is missing.
