@@ -100,6 +100,18 @@ def check_conditions(root: Path) -> list[str]:
     return problems
 
 
+def check_short_answer(path: Path) -> list[str]:
+    """Both regimes side by side, the heading rule's row included."""
+    from repro.report.regimes import regime_title
+
+    if not path.exists():
+        return [f"missing {path}"]
+    text = path.read_text()
+    header = f"| {regime_title('ideal')} | {regime_title(REGIME)} |"
+    missing = [w for w in (header, "| C1 |", "heading rule (not learned)") if w not in text]
+    return [f"{path}: no {w!r}" for w in missing]
+
+
 def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
     from repro.conditions import run_sweep
     from repro.grid import run_grid, write_spec
@@ -148,6 +160,7 @@ def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
             root / "paper_tables" / REGIME,
         )
         problems += check_conditions(root)
+        problems += check_short_answer(root / "paper_tables" / "short_answer.md")
         elapsed = time.perf_counter() - start
         for p in problems:
             print(f"smoke: {p}", file=sys.stderr)

@@ -146,3 +146,9 @@ def test_short_answer_lists_every_regime_and_escapes_pipes():
     assert row.endswith("|  | **holds**: 0.9 vs 0.5, d = 3.1, p = 0.003 |")
     assert "500" not in row  # C1/C2 only at the last checkpoint
     assert "SD / \\|mean\\|" in text
+
+
+def test_a_sweep_without_latency_conditions_gives_no_rows():
+    seeds = _latency_seeds({"dqn_gru_skip": -1.0, "dqn_gru": 0.0})
+    means, slopes = mechanism.skip_latency_tables(seeds[seeds["condition"] == "ideal"])
+    assert means.empty and slopes.empty

@@ -54,6 +54,8 @@ def latency_seeds(seeds: pd.DataFrame) -> pd.DataFrame:
     """The latency conditions' per-seed rows, with ``latency_s`` and the run's training
     source (``trained_in``: ideal, or the regime directory) and bare method name."""
     rows = seeds[seeds["condition"].str.match(_LATENCY.pattern)].copy()
+    if rows.empty:  # a sweep without the latency conditions (e.g. the smoke's)
+        return rows.assign(latency_s=[], trained_in=[], bare=[])
     rows["latency_s"] = rows["condition"].str.extract(_LATENCY.pattern)[0].astype(float)
     split = rows["method"].str.rpartition("/")
     rows["trained_in"] = split[0].str.removesuffix("/runs").replace("", "ideal")
