@@ -93,16 +93,20 @@ conditions: $(STAMP)
 	$(MAKE) figures
 
 # Supplementary (not in the paper): the GRU-DQN with other skip lengths (configs/), trained
-# for 500 episodes, the checkpoint repro/report/sweep.py compares at; skip 1 and 10 come from
-# the main grid. Resumable like reproduce.
-SWEEP_SKIPS ?= 2 5
+# for 1000 episodes in the confirmatory obstacle regime (issue 17: the stage paper_tables/
+# screen.json chose, in the ROS-Gazebo loop), compared at 1000 with
+# that grid's skip 1 and 10 (repro/report/sweep.py). Resumable like reproduce.
+SWEEP_SKIPS    ?= 2 5
+SWEEP_EPISODES ?= 1000
+SWEEP_STAGE     = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 skip-sweep: $(STAMP)
-	for k in $(SWEEP_SKIPS); do \
+	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
+	stage=$(SWEEP_STAGE); for k in $(SWEEP_SKIPS); do \
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
-	    --num-seeds $(SEEDS) --checkpoints 500 --eval-episodes $(EVAL_EPISODES) \
-	    --jobs $(JOBS) --update $(UPDATE) --data $(DATA)/supplementary/skip_sweep/skip$$k \
-	    || exit 1; \
+	    --num-seeds $(SEEDS) --checkpoints $(SWEEP_EPISODES) --eval-episodes $(EVAL_EPISODES) \
+	    --profile ros_gazebo --stage $$stage --jobs $(JOBS) --update $(UPDATE) \
+	    --data $(DATA)/ros_gazebo_stage$$stage/supplementary/skip_sweep/skip$$k || exit 1; \
 	done
 	$(MAKE) figures
 

@@ -166,3 +166,17 @@ def test_holm_over_distinct_skips_follows_the_p_value_order_not_the_skip_order()
         d = (a.mean() - b.mean()) / pooled
         assert table.loc[k, "time_vs_skip1_cohens_d"] == pytest.approx(d, rel=1e-9)
     assert np.isnan(table.loc[1, "time_vs_skip1_p_holm"])
+
+
+def test_the_sweep_is_compared_where_every_sweep_directory_ends(tmp_path):
+    from repro.report.sweep import CHECKPOINT, sweep_checkpoint
+
+    assert sweep_checkpoint(tmp_path) == CHECKPOINT  # no sweep
+    for name, ckpts in (("skip2", [500, 1000]), ("skip5", [1000])):
+        d = tmp_path / "supplementary" / "skip_sweep" / name
+        d.mkdir(parents=True)
+        (d / "grid.json").write_text(json.dumps({"checkpoints": ckpts}))
+    assert sweep_checkpoint(tmp_path) == 1000
+    (tmp_path / "supplementary/skip_sweep/skip7").mkdir()
+    (tmp_path / "supplementary/skip_sweep/skip7/grid.json").write_text('{"checkpoints": [500]}')
+    assert sweep_checkpoint(tmp_path) == 500

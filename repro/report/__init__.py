@@ -109,11 +109,12 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         claims_text += attribution_markdown(attribution)
     atomic_write_text(tables_dir / "claims.md", claims_text)
     if sweep.has_sweep(data_dir):
-        sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds)
+        at = sweep.sweep_checkpoint(data_dir)
+        sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds, at)
         for w in sweep_warnings:
             print(f"warning: {w}", file=sys.stderr)
         warnings += sweep_warnings
-        sweep_table = sweep.sweep_table(sweep_seeds)
+        sweep_table = sweep.sweep_table(sweep_seeds, at)
         atomic_write_text(tables_dir / "skip_sweep.csv", sweep.sweep_csv(sweep_table))
         atomic_write_text(
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)

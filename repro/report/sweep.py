@@ -3,7 +3,8 @@
 The runs are the GRU-DQN with skip 1 (``dqn_gru``) and skip 10 (``dqn_gru_skip``) of the
 main grid. Added to them are runs of ``dqn_gru_skip`` with other skips, made by
 ``make skip-sweep`` under ``<data>/supplementary/skip_sweep/skip<k>/``. All of them are
-compared at one checkpoint (``CHECKPOINT``, 500 episodes). The runs must differ only in
+compared at one checkpoint: the sweep runs' last (``sweep_checkpoint``; ``make skip-sweep``
+trains to 1000 episodes), which the main grid also evaluates. The runs must differ only in
 ``agent.action_skip``, and in their episode and checkpoint counts. Anything else that differs
 is refused: otherwise the comparison would mix two changes.
 
@@ -14,6 +15,7 @@ report labels it as supplementary.
 from __future__ import annotations
 
 import copy
+import json
 import math
 from pathlib import Path
 
@@ -35,7 +37,7 @@ from repro.report.tables import (
 from repro.schema import CONTROL_TIMESTEP
 
 SWEEP_SUBDIR = Path("supplementary") / "skip_sweep"
-CHECKPOINT = 500  # the first checkpoint of the main grid; `make skip-sweep` trains to it
+CHECKPOINT = 500  # where sweep runs that do not say (no grid.json) are compared
 GRU_METHODS = ("dqn_gru", "dqn_gru_skip")  # history 4, GRU; they differ only in the skip
 COLUMNS = [
     "action_skip",
@@ -193,6 +195,20 @@ def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
         ]
         lines.append(f"| {skip} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def sweep_checkpoint(data_dir: str | Path) -> int:
+    """The checkpoint every sweep directory under ``data_dir`` reaches (its grid.json's
+    last), ``CHECKPOINT`` where none says."""
+    lasts = []
+    for sub in sorted(p for p in (Path(data_dir) / SWEEP_SUBDIR).glob("*") if p.is_dir()):
+        spec = sub / "grid.json"
+        if spec.exists():
+            try:
+                lasts.append(max(int(c) for c in json.loads(spec.read_text())["checkpoints"]))
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise CorruptFileError(f"{spec}: unreadable ({e})") from e
+    return min(lasts) if lasts else CHECKPOINT
 
 
 def has_sweep(data_dir: str | Path) -> bool:
