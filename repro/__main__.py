@@ -307,6 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    p = sub.add_parser(
+        "status", help="where the grids under a data directory stand (safe beside a running grid)"
+    )
+    p.add_argument("--data", type=existing_dir, default="data", help="data directory")
+
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes (default 2)")
@@ -723,6 +728,13 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_status(args) -> int:
+    from repro.status import status_text
+
+    print(status_text(Path(args.data)))
+    return 0
+
+
 def cmd_smoke(args) -> int:
     from repro.smoke import run_smoke
 
@@ -736,6 +748,7 @@ COMMANDS = {
     "figures": cmd_figures,
     "conditions": cmd_conditions,
     "smoke": cmd_smoke,
+    "status": cmd_status,
 }
 COMMANDS.update(record=cmd_record, view=cmd_view)
 

@@ -1,0 +1,156 @@
+"""Where a long grid stands: ``python -m repro status [--data data]``.
+
+For every grid under the data directory (``runs/`` and each ``<regime>/runs``, the screen's
+and the supplementary ones), one line per method: runs finished, failed and started, the
+episodes done (as of each run's last snapshot or its end), its wall time so far and an
+estimate of the time left. Reads only the run directories' small files (``grid.json``,
+``config.json``, ``manifest.json``, ``failed.json``, ``timing.csv``); writes nothing, so it
+is safe beside a running grid.
+
+The estimate: per started run, the episodes left times its seconds per episode over its last
+``RATE_WINDOW`` logged episodes; per method, the slowest run (a lockstep group ends with its
+slowest seed). Methods not started yet have none, and groups that wait for a free worker
+are not counted, so it is a lower bound for the whole grid.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from repro.artifacts import MANIFEST
+
+RATE_WINDOW = 100
+
+
+@dataclass
+class MethodStatus:
+    method: str
+    expected: int  # runs the grid expects (its grid.json), else those on disk
+    finished: int
+    failed: int
+    started: int
+    episodes_low: int
+    episodes_high: int
+    episodes_total: int | None
+    wall_s: float  # the longest run's wall time so far
+    left_s: float  # NaN when no started run gives a rate
+
+
+def _timing(run: Path) -> list[tuple[int, float]]:
+    path = run / "timing.csv"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines()[1:]:
+        try:
+            episode, wall = line.split(",")[:2]
+            rows.append((int(episode), float(wall)))
+        except ValueError:
+            continue  # a line cut by a writer in progress: skip it
+    return rows
+
+
+def _episodes(run: Path) -> int | None:
+    try:
+        return int(json.loads((run / "config.json").read_text())["episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def grid_status(grid: Path) -> list[MethodStatus]:
+    """``grid`` holds ``runs/<method>/seed<k>/`` and, from ``repro reproduce``, grid.json."""
+    spec = {}
+    if (grid / "grid.json").exists():
+        try:
+            spec = json.loads((grid / "grid.json").read_text())
+        except (OSError, ValueError):
+            spec = {}
+    methods = list(spec.get("methods") or [])
+    methods += sorted(
+        p.name for p in (grid / "runs").iterdir() if p.is_dir() and p.name not in methods
+    )
+    out = []
+    for method in methods:
+        runs = sorted(
+            p for p in (grid / "runs" / method).glob("seed*") if p.is_dir() and p.name[4:].isdigit()
+        )
+        finished = [r for r in runs if (r / MANIFEST).exists()]
+        failed = [r for r in runs if (r / "failed.json").exists()]
+        done, walls, left = [], [], []
+        total = spec.get("episodes")
+        for r in runs:
+            timing = _timing(r)
+            n_total = _episodes(r) or total
+            n = timing[-1][0] if timing else 0
+            done.append(n)
+            walls.append(timing[-1][1] if timing else 0.0)
+            if r in finished or r in failed or not n_total:
+                continue
+            recent = [t for t in timing if t[0] >= n - RATE_WINDOW] if timing else []
+            if len(recent) >= 2 and recent[-1][0] > recent[0][0]:
+                rate = (recent[-1][1] - recent[0][1]) / (recent[-1][0] - recent[0][0])
+                left.append((n_total - n) * rate)
+        expected = len(spec.get("seeds") or []) or len(runs)
+        unfinished = expected - len(finished) - len(failed)
+        out.append(
+            MethodStatus(
+                method=method,
+                expected=expected,
+                finished=len(finished),
+                failed=len(failed),
+                started=len(runs),
+                episodes_low=min(done) if done else 0,
+                episodes_high=max(done) if done else 0,
+                episodes_total=int(total) if total else None,
+                wall_s=max(walls) if walls else 0.0,
+                left_s=0.0 if unfinished == 0 else (max(left) if left else math.nan),
+            )
+        )
+    return out
+
+
+def grids(data: Path) -> list[Path]:
+    """Every directory under ``data`` (itself first) that holds a ``runs/`` of training runs
+    (the conditions sweep's ``runs/`` holds evaluations only: no config.json)."""
+    found = sorted({p.parent for p in Path(data).rglob("runs") if p.is_dir()})
+    return [g for g in found if any(g.joinpath("runs").glob("*/seed*/config.json"))]
+
+
+def _hours(s: float) -> str:
+    if not math.isfinite(s):
+        return "-"
+    return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min"
+
+
+def status_text(data: Path) -> str:
+    lines = []
+    for grid in grids(data):
+        rows = grid_status(grid)
+        lines += [
+            f"{grid}:",
+            f"  {'method':<14} {'finished':>8} {'failed':>6} {'episodes':>13} "
+            f"{'wall so far':>11} {'left (est.)':>11}",
+        ]
+        for s in rows:
+            span = (
+                f"{s.episodes_low}"
+                if s.episodes_low == s.episodes_high
+                else f"{s.episodes_low}-{s.episodes_high}"
+            )
+            of = f"/{s.episodes_total}" if s.episodes_total else ""
+            done = s.finished + s.failed >= s.expected
+            left = "done" if done else "not started" if s.started == 0 else _hours(s.left_s)
+            lines.append(
+                f"  {s.method:<14} {f'{s.finished}/{s.expected}':>8} {s.failed:>6} "
+                f"{span + of:>13} {_hours(s.wall_s):>11} {left:>11}"
+            )
+    if not lines:
+        return f"{data}: no runs"
+    lines.append(
+        "episodes: as of each run's last snapshot (every 100 episodes); left: the slowest "
+        "started run of each method at its recent pace (queued groups not counted)"
+    )
+    return "\n".join(lines)
