@@ -17,8 +17,9 @@ UPDATE        ?= auto
 DATA          ?= data
 # The task regime. With no PROFILE, make reproduce trains both stage-1 regimes: the paper's
 # ROS-Gazebo loop first (data/ros_gazebo), then the ideal task (data/runs). PROFILE=ideal or
-# ros_gazebo and/or STAGE=2|3 train one regime into its own data directory (data/ros_gazebo,
-# data/ros_gazebo_stage2, data/ideal_stage3, ...; the ideal stage 1 stays in data/runs).
+# ros_gazebo trains one regime; STAGE=2|3 picks the stage (of both regimes without PROFILE).
+# Each regime has its own data directory (data/ros_gazebo, data/ros_gazebo_stage2,
+# data/ideal_stage3, ...; the ideal stage 1 stays in data/runs).
 PROFILE       ?=
 STAGE         ?= 1
 REGIME_PROFILES := $(or $(PROFILE),ros_gazebo ideal)
@@ -75,8 +76,8 @@ obstacles: $(STAMP)
 	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
 	  STAGE=$$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 
-# Every grid of the second reproduction (issue 17), in its order, then the sweep and the
-# figures: both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
+# Every grid of the second reproduction (issue 17), in its order, then the conditions sweep
+# and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
 # the chosen obstacle stage (6 methods), the conditions sweep. Resumable: rerun until done.
 # About 15-17 h on 2 cores (README, Speed).
 reproduce-all: $(STAMP)
@@ -101,7 +102,7 @@ SWEEP_EPISODES ?= 1000
 SWEEP_STAGE     = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 skip-sweep: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
-	stage=$(SWEEP_STAGE); for k in $(SWEEP_SKIPS); do \
+	stage=$(SWEEP_STAGE); test -n "$$stage" || exit 2; for k in $(SWEEP_SKIPS); do \
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
 	    --num-seeds $(SEEDS) --checkpoints $(SWEEP_EPISODES) --eval-episodes $(EVAL_EPISODES) \

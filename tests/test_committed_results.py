@@ -38,7 +38,8 @@ def test_make_figures_regenerates_every_committed_table_and_figure(tmp_path, mon
     archive = subprocess.run(
         ["git", "archive", "HEAD", "data"], cwd=ROOT, capture_output=True, check=True
     ).stdout
-    tarfile.open(fileobj=io.BytesIO(archive)).extractall(tmp_path, filter="data")
+    safe = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}  # Python >= 3.10.12
+    tarfile.open(fileobj=io.BytesIO(archive)).extractall(tmp_path, **safe)
     monkeypatch.chdir(tmp_path)
     make_all(Path("data"), Path("out/figures"), Path("out/paper_tables"))
     made = {

@@ -50,6 +50,8 @@ def test_methods_are_tested_against_the_rule_with_holm():
             "dqn_gru_skip": [0.6] * 5,  # every seed at the rule
         }
     )
+    above = rule_rows(_regime({"dqn": [1.0] * 5})).set_index("method")
+    assert above.loc["dqn", "verdict"] == "every seed above the rule"
     out = rule_rows(reg).set_index("method")
     raw = {
         m: stats.one_sample(v, 0.6)[1]
@@ -75,7 +77,7 @@ def _latency_seeds(slope_by_method, seeds=3, source="runs"):
     """Per-seed rows of the latency conditions: success = 1 + slope * C + a seed offset."""
     rows = []
     for method, slope in slope_by_method.items():
-        key = method if source in ("runs", "baselines") else f"{source}/{method}"
+        key = method if source in ("runs", "baselines") else f"{source}/{method}"  # method_key
         for k in range(seeds):
             for c in (0.0, 0.05, 0.1, 0.2, 0.3, 0.4):
                 rows.append(
@@ -90,7 +92,7 @@ def test_slopes_and_differences_by_hand():
     seeds = pd.concat(
         [
             _latency_seeds({"dqn_gru_skip": -2.0, "dqn_gru": 0.0}),
-            _latency_seeds({"dqn_gru_skip": 0.5, "dqn_gru": 0.0}, source="ros_gazebo/runs"),
+            _latency_seeds({"dqn_gru_skip": 0.5, "dqn_gru": 0.0}, source="ros_gazebo"),
         ]
     )
     means, slopes = mechanism.skip_latency_tables(seeds)
@@ -152,3 +154,21 @@ def test_a_sweep_without_latency_conditions_gives_no_rows():
     seeds = _latency_seeds({"dqn_gru_skip": -1.0, "dqn_gru": 0.0})
     means, slopes = mechanism.skip_latency_tables(seeds[seeds["condition"] == "ideal"])
     assert means.empty and slopes.empty
+
+
+def test_an_empty_sweep_makes_no_conditions_outputs(tmp_path):
+    # run_sweep writes conditions.json before its first evaluation: make_all must not fail
+    import json
+
+    from test_report import write_run
+
+    from repro.report import make_all
+
+    write_run(tmp_path / "runs" / "dqn" / "seed0", "dqn", 0, 10, (10,))
+    (tmp_path / "conditions").mkdir()
+    (tmp_path / "conditions" / "conditions.json").write_text(
+        json.dumps([{"name": "ideal", "description": "", "task": {}, "random_start": False}])
+    )
+    make_all(tmp_path, tmp_path / "f", tmp_path / "t")
+    assert (tmp_path / "t" / "table_iv.csv").exists()
+    assert not (tmp_path / "t" / "conditions.md").exists()

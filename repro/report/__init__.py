@@ -122,10 +122,10 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     make_figures(ds, table, per_seed, Path(figures_dir), references)
     if screen.has_screen(data_dir):
         screen.write_screen(data_dir, tables_dir, atomic_write_text)
-    if conditions.has_conditions(data_dir):
+    if conditions.has_conditions(data_dir) and len(seeds := conditions.per_seed(data_dir)):
+        # (a sweep writes its conditions.json before its first evaluation)
         from repro.report.figures import save_figure
 
-        seeds = conditions.per_seed(data_dir)
         ctable = conditions.conditions_table(data_dir, seeds)
         atomic_write_text(tables_dir / "conditions.csv", conditions.conditions_csv(ctable))
         atomic_write_text(

@@ -74,6 +74,18 @@ def label(method: str) -> str:
     return method_label(method)
 
 
+PER_SEED_COLUMNS = [
+    "condition",
+    "method",
+    "seed",
+    "checkpoint",
+    "success_rate",
+    "time_to_goal_s",
+    "collision_rate",
+    "timeout_rate",
+]
+
+
 def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
     """One row per (condition, method, seed, checkpoint) evaluation file (of the condition
     ``only``, when given)."""
@@ -100,7 +112,7 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
                     "timeout_rate": (~ok & ~collided).mean(),
                 }
             )
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=PER_SEED_COLUMNS)  # columns even with no evaluation yet
 
 
 def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:

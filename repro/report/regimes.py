@@ -76,7 +76,7 @@ def _claim_rows(regime: Regime) -> dict[tuple, str]:
 def rule_rows(regime: Regime) -> pd.DataFrame:
     """Each paper method's per-seed success at the last checkpoint against the heading rule
     (skip 1) in the regime's own task: one-sample t-test, Holm over the methods."""
-    cols = ["method", "episodes", "seeds", "mean", "rule", "t", "p", "p_holm", "verdict"]
+    cols = ["method", "episodes", "seeds", "mean", "rule", "t", "p", "p_holm", "verdict", "range"]
     ref = regime.references
     rule = ref.loc[ref["method"] == "heading_rule", "success_rate"] if len(ref) else []
     if len(rule) == 0 or not regime.ds.checkpoints or regime.per_seed.empty:
@@ -88,7 +88,7 @@ def rule_rows(regime: Regime) -> pd.DataFrame:
         sr = at.loc[at["method"] == method, "success_rate"].to_numpy(dtype=float)
         t, p = stats.one_sample(sr, value)
         rows.append(dict(method=method, episodes=last, seeds=sr.size, mean=sr.mean(), rule=value,
-                         t=t, p=p))  # fmt: skip
+                         t=t, p=p, range=float(np.ptp(sr)) if sr.size else 0.0))  # fmt: skip
     for r, ph in zip(rows, stats.holm([r["p"] for r in rows]), strict=True):
         r["p_holm"] = float(ph)
         if math.isfinite(ph):
@@ -96,6 +96,8 @@ def rule_rows(regime: Regime) -> pd.DataFrame:
             r["verdict"] = f"**{word} the rule**" if ph < 0.05 else "n.s."
         elif r["seeds"] >= 2 and r["mean"] == value:
             r["verdict"] = "equal (every seed)"
+        elif r["seeds"] >= 2 and r["range"] == 0:  # no spread: a fact, not a test (and not in Holm)
+            r["verdict"] = f"every seed {'above' if r['mean'] > value else 'below'} the rule"
         else:
             r["verdict"] = "not testable"
     return pd.DataFrame(rows, columns=cols)
