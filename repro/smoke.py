@@ -161,6 +161,8 @@ def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
         )
         problems += check_conditions(root)
         problems += check_short_answer(root / "paper_tables" / "short_answer.md")
+        if not (root / "figures" / "regimes.png").exists():
+            problems.append("missing figures/regimes.png")
         elapsed = time.perf_counter() - start
         for p in problems:
             print(f"smoke: {p}", file=sys.stderr)

@@ -151,6 +151,13 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     if top:
         atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
+        import matplotlib.pyplot as plt
+
+        from repro.report.figures import save_figure
+
+        fig = regimes.regimes_figure(collected)
+        save_figure(fig, Path(figures_dir) / "regimes.png")
+        plt.close(fig)
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

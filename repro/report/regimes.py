@@ -164,3 +164,65 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def regimes_figure(regimes: list[Regime]):
+    """Success rate and time to goal at each grid's last checkpoint, one group per regime:
+    per method the mean over seeds (marker) and the seeds (dots); the heading rule of the
+    regime's own task as short horizontal bars (solid: skip 1, dotted: skip 10)."""
+    import matplotlib.pyplot as plt
+
+    from repro.report.figures import method_color
+    from repro.schema import method_sort_key
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), layout="constrained")
+    methods = sorted(
+        {m for r in regimes for m in r.per_seed["method"].unique()}, key=method_sort_key
+    )
+    width = 0.8 / max(1, len(methods))
+    labelled: set = set()  # each method in the legend once
+    for i, r in enumerate(regimes):
+        last = max(r.ds.checkpoints) if r.ds.checkpoints else None
+        at = r.per_seed[r.per_seed["episodes"] == last] if last is not None else r.per_seed
+        for j, m in enumerate(methods):
+            x = i + (j - (len(methods) - 1) / 2) * width
+            sel = at[at["method"] == m]
+            if sel.empty:
+                continue
+            for ax, col, scale in ((axes[0], "success_rate", 100), (axes[1], "time_to_goal_s", 1)):
+                v = sel[col].to_numpy(dtype=float) * scale
+                ax.scatter([x] * len(v), v, s=9, color=method_color(m), alpha=0.45, lw=0)
+                if np.isfinite(v).any():
+                    label = method_label(m) if ax is axes[0] and m not in labelled else None
+                    labelled.add(m if label else None)
+                    ax.scatter([x], [np.nanmean(v)], s=40, color=method_color(m),
+                               edgecolor="white", lw=0.5, label=label)  # fmt: skip
+        ref = r.references
+        for rule, ls in (("heading_rule", "-"), ("heading_rule_skip10", ":")):
+            sel = ref[ref["method"] == rule] if len(ref) else []
+            if len(sel) == 0:
+                continue
+            s = sel.iloc[0]
+            label = method_label(rule) if i == 0 else None
+            axes[0].hlines(100 * s.success_rate, i - 0.45, i + 0.45, color="black", ls=ls,
+                           lw=1, label=label)  # fmt: skip
+            if np.isfinite(s.time_to_goal_s):
+                axes[1].hlines(s.time_to_goal_s, i - 0.45, i + 0.45, color="black", ls=ls, lw=1)
+    titles = [regime_title(r.name) for r in regimes]
+    for ax, ylabel in (
+        (axes[0], "evaluation success rate (%)"),
+        (axes[1], "time to goal over successful cases (s)"),
+    ):
+        ax.set_xticks(range(len(regimes)), titles, fontsize=8)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].set_ylim(-2, 102)
+    handles, labels = axes[0].get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    fig.legend(unique.values(), unique.keys(), loc="outside lower center", ncol=4, fontsize=7)
+    fig.suptitle(
+        "Each regime at its grid's last checkpoint: seeds (dots), mean (marker), heading rule "
+        "(black bars)",
+        fontsize=10,
+    )
+    return fig
