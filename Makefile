@@ -71,10 +71,12 @@ screen: $(STAMP)
 	done
 	$(MAKE) figures
 
+# The stage the committed screen chose (a shell command substitution, for recipes).
+CHOSEN_STAGE = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 obstacles: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
 	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
-	  STAGE=$$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
+	  STAGE=$(CHOSEN_STAGE)
 
 # Every grid of the second reproduction (issue 17), in its order, then the conditions sweep
 # and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
@@ -99,10 +101,9 @@ conditions: $(STAMP)
 # that grid's skip 1 and 10 (repro/report/sweep.py). Resumable like reproduce.
 SWEEP_SKIPS    ?= 2 5
 SWEEP_EPISODES ?= 1000
-SWEEP_STAGE     = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 skip-sweep: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
-	stage=$(SWEEP_STAGE); test -n "$$stage" || exit 2; for k in $(SWEEP_SKIPS); do \
+	stage=$(CHOSEN_STAGE); test -n "$$stage" || exit 2; for k in $(SWEEP_SKIPS); do \
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
 	    --num-seeds $(SEEDS) --checkpoints $(SWEEP_EPISODES) --eval-episodes $(EVAL_EPISODES) \

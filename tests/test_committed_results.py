@@ -64,19 +64,8 @@ def test_the_report_quotes_the_committed_tables():
 
 
 def _committed_manifests() -> list[Path]:
-    out = subprocess.run(
-        [
-            "git",
-            "ls-files",
-            "data/runs/*/seed*/manifest.json",
-            "data/supplementary/**/manifest.json",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return [ROOT / line for line in out.stdout.split()]
+    patterns = ("data/runs/*/seed*/manifest.json", "data/supplementary/**/manifest.json")
+    return [ROOT / name for name in _ls(*patterns)]
 
 
 @pytest.mark.skipif(not _committed_manifests(), reason="no committed runs yet (issue 7)")

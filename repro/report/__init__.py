@@ -81,6 +81,19 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     return warnings
 
 
+def _write_figure(build, path: Path) -> None:
+    """``build()``'s figure saved to ``path`` (``figures.save_figure``), then closed."""
+    import matplotlib.pyplot as plt
+
+    from repro.report.figures import save_figure
+
+    fig = build()
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
+
+
 def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
     """One grid's outputs, then its regimes' (``collected`` gathers each grid's claims for
     the short answer, which the top-level call writes)."""
@@ -124,24 +137,21 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         screen.write_screen(data_dir, tables_dir, atomic_write_text)
     if conditions.has_conditions(data_dir) and len(seeds := conditions.per_seed(data_dir)):
         # (a sweep writes its conditions.json before its first evaluation)
-        from repro.report.figures import save_figure
-
         ctable = conditions.conditions_table(data_dir, seeds)
         atomic_write_text(tables_dir / "conditions.csv", conditions.conditions_csv(ctable))
         atomic_write_text(
             tables_dir / "conditions.md", conditions.conditions_markdown(data_dir, ctable)
         )
-        import matplotlib.pyplot as plt
-
         means, slopes = mechanism.skip_latency_tables(seeds)
         if len(slopes):
             atomic_write_text(tables_dir / "skip_latency.csv", mechanism.skip_latency_csv(means))
             atomic_write_text(
                 tables_dir / "skip_latency.md", mechanism.skip_latency_markdown(means, slopes)
             )
-        fig = conditions.conditions_figure(data_dir, ctable, seeds)
-        save_figure(fig, Path(figures_dir) / "conditions.png")
-        plt.close(fig)
+        _write_figure(
+            lambda: conditions.conditions_figure(data_dir, ctable, seeds),
+            Path(figures_dir) / "conditions.png",
+        )
     # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
     # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
     for sub in regime_dirs(data_dir):
@@ -151,13 +161,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     if top:
         atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
-        import matplotlib.pyplot as plt
-
-        from repro.report.figures import save_figure
-
-        fig = regimes.regimes_figure(collected)
-        save_figure(fig, Path(figures_dir) / "regimes.png")
-        plt.close(fig)
+        _write_figure(lambda: regimes.regimes_figure(collected), Path(figures_dir) / "regimes.png")
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

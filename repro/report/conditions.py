@@ -67,6 +67,12 @@ def method_key(source: str, method: str) -> str:
     return method if source in ("runs", "baselines") else f"{source}/{method}"
 
 
+def split_key(method: str) -> tuple[str, str]:
+    """``method_key``'s inverse: (source, bare method name)."""
+    source, _, bare = method.rpartition("/")
+    return source or ("baselines" if bare in BASELINES else "runs"), bare
+
+
 def label(method: str) -> str:
     if "/" in method:
         source, m = method.split("/", 1)
@@ -119,23 +125,16 @@ def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
     """The table's methods by training source (``runs``, ``ros_gazebo/runs``, ...), in
     order, each group led by the heading rules (shown with every source)."""
     rules = [m for m in methods if m in BASELINES]
-    sources = dict.fromkeys(m.rpartition("/")[0] or "runs" for m in methods if m not in rules)
+    sources = dict.fromkeys(split_key(m)[0] for m in methods if m not in rules)
     if not sources:
         return [("baselines", rules)] if rules else []
-    return [
-        (
-            src,
-            rules
-            + [m for m in methods if m not in rules and (m.rpartition("/")[0] or "runs") == src],
-        )
-        for src in sources
-    ]
+    return [(src, rules + [m for m in methods if split_key(m)[0] == src]) for src in sources]
 
 
 def source_title(source: str) -> str:
     if source == "baselines":
         return "The heading rule"
-    where = "the ideal task, stage 1" if source == "runs" else f"`{source.removesuffix('/runs')}`"
+    where = "the ideal task, stage 1" if source == "runs" else f"`{source}`"
     return f"Trained in {where} (`data/{source}`)"
 
 
@@ -216,7 +215,7 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
     )
     for source, group in source_groups(methods):
         lines += ["", f"### {source_title(source)}", ""]
-        names = [method_label(m.rpartition("/")[2]) for m in group]  # the heading says the source
+        names = [method_label(split_key(m)[1]) for m in group]  # the heading says the source
         lines += ["| condition | " + " | ".join(names) + " |"]
         lines.append("|---|" + "---:|" * len(group))
         for c in conds:
@@ -251,7 +250,7 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame, seeds: pd.DataF
     for ax, (source, methods) in zip(axes[0], groups, strict=True):
         width = 0.8 / max(1, len(methods))
         for j, m in enumerate(methods):
-            bare = m.rpartition("/")[2]
+            bare = split_key(m)[1]
             color = (
                 "black" if m == "heading_rule" else "0.5" if m in BASELINES else method_color(bare)
             )

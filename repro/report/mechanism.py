@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
+from repro.report.conditions import split_key
 from repro.report.tables import csv_text
 
 # (with skipping, without: they differ only in the skip)
@@ -57,9 +58,9 @@ def latency_seeds(seeds: pd.DataFrame) -> pd.DataFrame:
     if rows.empty:  # a sweep without the latency conditions (e.g. the smoke's)
         return rows.assign(latency_s=[], trained_in=[], bare=[])
     rows["latency_s"] = rows["condition"].str.extract(_LATENCY.pattern)[0].astype(float)
-    split = rows["method"].str.rpartition("/")
-    rows["trained_in"] = split[0].str.removesuffix("/runs").replace("", "ideal")
-    rows["bare"] = split[2]
+    keys = rows["method"].map(split_key)
+    rows["trained_in"] = [s if s not in ("runs", "baselines") else "ideal" for s, _ in keys]
+    rows["bare"] = [bare for _, bare in keys]
     return rows
 
 

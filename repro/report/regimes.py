@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
+from repro.report.conditions import _pct
 from repro.report.data import Dataset
 from repro.schema import PAPER_METHODS, method_label
 
@@ -73,15 +74,21 @@ def _claim_rows(regime: Regime) -> dict[tuple, str]:
     return out
 
 
+def _rule(regime: Regime, name: str):
+    """The heading rule ``name``'s row of the regime's own condition, or None (not swept)."""
+    ref = regime.references
+    sel = ref[ref["method"] == name] if len(ref) else ref
+    return sel.iloc[0] if len(sel) else None
+
+
 def rule_rows(regime: Regime) -> pd.DataFrame:
     """Each paper method's per-seed success at the last checkpoint against the heading rule
     (skip 1) in the regime's own task: one-sample t-test, Holm over the methods."""
     cols = ["method", "episodes", "seeds", "mean", "rule", "t", "p", "p_holm", "verdict", "range"]
-    ref = regime.references
-    rule = ref.loc[ref["method"] == "heading_rule", "success_rate"] if len(ref) else []
-    if len(rule) == 0 or not regime.ds.checkpoints or regime.per_seed.empty:
+    rule = _rule(regime, "heading_rule")
+    if rule is None or not regime.ds.checkpoints or regime.per_seed.empty:
         return pd.DataFrame(columns=cols)
-    value, last = float(rule.iloc[0]), max(regime.ds.checkpoints)
+    value, last = float(rule.success_rate), max(regime.ds.checkpoints)
     at = regime.per_seed[regime.per_seed["episodes"] == last]
     rows = []
     for method in [m for m in PAPER_METHODS if m in set(at["method"])]:
@@ -101,10 +108,6 @@ def rule_rows(regime: Regime) -> pd.DataFrame:
         else:
             r["verdict"] = "not testable"
     return pd.DataFrame(rows, columns=cols)
-
-
-def _pct(x: float) -> str:
-    return "-" if not math.isfinite(x) else f"{100 * x:.0f}%"
 
 
 def short_answer_markdown(regimes: list[Regime]) -> str:
@@ -136,11 +139,10 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
     for rule in ("heading_rule", "heading_rule_skip10"):
         row = []
         for r in regimes:
-            sel = r.references[r.references["method"] == rule] if len(r.references) else []
-            if len(sel) == 0:
+            s = _rule(r, rule)
+            if s is None:
                 row.append("not run")
                 continue
-            s = sel.iloc[0]
             time = "-" if not np.isfinite(s.time_to_goal_s) else f"{s.time_to_goal_s:.2f} s"
             row.append(f"{_pct(s.success_rate)} success, {time} to goal")
         lines.append(f"| {method_label(rule)} | " + " | ".join(row) + " |")
@@ -194,15 +196,14 @@ def regimes_figure(regimes: list[Regime]):
                 ax.scatter([x] * len(v), v, s=9, color=method_color(m), alpha=0.45, lw=0)
                 if np.isfinite(v).any():
                     label = method_label(m) if ax is axes[0] and m not in labelled else None
-                    labelled.add(m if label else None)
+                    if label:
+                        labelled.add(m)
                     ax.scatter([x], [np.nanmean(v)], s=40, color=method_color(m),
                                edgecolor="white", lw=0.5, label=label)  # fmt: skip
-        ref = r.references
         for rule, ls in (("heading_rule", "-"), ("heading_rule_skip10", ":")):
-            sel = ref[ref["method"] == rule] if len(ref) else []
-            if len(sel) == 0:
+            s = _rule(r, rule)
+            if s is None:
                 continue
-            s = sel.iloc[0]
             label = method_label(rule) if i == 0 else None
             axes[0].hlines(100 * s.success_rate, i - 0.45, i + 0.45, color="black", ls=ls,
                            lw=1, label=label)  # fmt: skip
