@@ -31,9 +31,9 @@ def tree(tmp_path):
     return tmp_path
 
 
-def test_quoted_moves_headings_one_level_down_only():
+def test_quoted_moves_headings_two_levels_down_only():
     assert quoted("# A\n## B\ntext # not a heading\n#tag\n") == (
-        "## A\n### B\ntext # not a heading\n#tag\n"
+        "### A\n#### B\ntext # not a heading\n#tag\n"
     )
 
 
@@ -43,8 +43,8 @@ def test_refresh_replaces_only_the_blocks(tree):
     assert refresh(report, tree) == ["t/a.md", "t/b.md"]
     text = report.read_text()
     assert "old numbers" not in text
-    assert "<!-- BEGIN GENERATED t/a.md -->\n## Table A\n\n| x |\n|---|\n| 1 |\n<!-- END" in text
-    assert "<!-- BEGIN GENERATED t/b.md -->\n### Sub\nb\n<!-- END GENERATED t/b.md -->" in text
+    assert "<!-- BEGIN GENERATED t/a.md -->\n### Table A\n\n| x |\n|---|\n| 1 |\n<!-- END" in text
+    assert "<!-- BEGIN GENERATED t/b.md -->\n#### Sub\nb\n<!-- END GENERATED t/b.md -->" in text
     # Everything outside the blocks is untouched.
     for prose in ("# Report\n\nProse before.\n", "Prose between.", "The end.\n"):
         assert prose in text

@@ -3,7 +3,7 @@
 A report (``REPRODUCTION.md``) marks where a generated file goes::
 
     <!-- BEGIN GENERATED paper_tables/table_iv.md -->
-    ...replaced by the file's text, headings one level down...
+    ...replaced by the file's text, headings two levels down...
     <!-- END GENERATED paper_tables/table_iv.md -->
 
 ``make figures`` refreshes the blocks after writing the tables, and a test checks that the
@@ -25,8 +25,9 @@ _BLOCK = re.compile(
 
 
 def quoted(text: str) -> str:
-    """The file's text as quoted in the report: each heading one level down."""
-    return re.sub(r"(?m)^(#+ )", r"#\1", text)
+    """The file's text as quoted in the report: each heading two levels down, so that a
+    table's title sits under the report's section (``##``) that quotes it."""
+    return re.sub(r"(?m)^(#+ )", r"##\1", text)
 
 
 def _read(report: Path, root: Path) -> tuple[str, dict[str, str], list[str]]:
