@@ -22,7 +22,7 @@ from repro.report.claims import (
     claims_table,
 )
 from repro.report.data import Dataset, load
-from repro.report.figures import make_figures
+from repro.report.figures import make_figures, write_figure
 from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_markdown
 
 __all__ = ["Dataset", "load", "make_all", "stats"]
@@ -81,19 +81,6 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     return warnings
 
 
-def _write_figure(build, path: Path) -> None:
-    """``build()``'s figure saved to ``path`` (``figures.save_figure``), then closed."""
-    import matplotlib.pyplot as plt
-
-    from repro.report.figures import save_figure
-
-    fig = build()
-    try:
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
-
-
 def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
     """One grid's outputs, then its regimes' (``collected`` gathers each grid's claims for
     the short answer, which the top-level call writes)."""
@@ -148,7 +135,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
             atomic_write_text(
                 tables_dir / "skip_latency.md", mechanism.skip_latency_markdown(means, slopes)
             )
-        _write_figure(
+        write_figure(
             lambda: conditions.conditions_figure(data_dir, ctable, seeds),
             Path(figures_dir) / "conditions.png",
         )
@@ -161,7 +148,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     if top:
         atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
-        _write_figure(lambda: regimes.regimes_figure(collected), Path(figures_dir) / "regimes.png")
+        write_figure(lambda: regimes.regimes_figure(collected), Path(figures_dir) / "regimes.png")
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

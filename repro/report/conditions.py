@@ -184,7 +184,7 @@ def conditions_csv(table: pd.DataFrame) -> str:
     return csv_text(table[COLUMNS])
 
 
-def _pct(x: float) -> str:
+def pct(x: float) -> str:
     return "-" if not np.isfinite(x) else f"{100 * x:.0f}%"
 
 
@@ -222,7 +222,7 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
             cells = []
             for m in group:
                 r = success.get((c["name"], m))
-                cells.append("" if r is None else _pct(r.success_rate))
+                cells.append("" if r is None else pct(r.success_rate))
             lines.append(f"| `{c['name']}` | " + " | ".join(cells) + " |")
     lines += ["", "Conditions:", ""]
     for c in conds:

@@ -69,6 +69,17 @@ def save_figure(fig, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def write_figure(build, *paths: Path) -> list[Path]:
+    """``build()``'s figure saved to each of ``paths`` (``save_figure``), then closed."""
+    fig = build()
+    try:
+        for path in paths:
+            save_figure(fig, path)
+    finally:
+        plt.close(fig)
+    return list(paths)
+
+
 def seed_matrix(ds: Dataset, method: str, column: str) -> pd.DataFrame:
     """episode x seed table of ``column`` (NaN where a seed has no such episode)."""
     cols = {}
@@ -362,14 +373,7 @@ def make_figures(
                 )
             )
     for name, fmts, build in jobs:
-        fig = build()
-        try:
-            for fmt in fmts:
-                path = figures_dir / f"{name}.{fmt}"
-                save_figure(fig, path)
-                written.append(path)
-        finally:
-            plt.close(fig)
+        written += write_figure(build, *(figures_dir / f"{name}.{fmt}" for fmt in fmts))
     return written
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
-from repro.report.conditions import _pct
+from repro.report.conditions import pct
 from repro.report.data import Dataset
 from repro.schema import PAPER_METHODS, method_label
 
@@ -144,7 +144,7 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
                 row.append("not run")
                 continue
             time = "-" if not np.isfinite(s.time_to_goal_s) else f"{s.time_to_goal_s:.2f} s"
-            row.append(f"{_pct(s.success_rate)} success, {time} to goal")
+            row.append(f"{pct(s.success_rate)} success, {time} to goal")
         lines.append(f"| {method_label(rule)} | " + " | ".join(row) + " |")
     tests = [rule_rows(r) for r in regimes]
     for method in PAPER_METHODS:
@@ -156,7 +156,7 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
                 continue
             s = sel.iloc[0]
             p = f", p = {s.p_holm:.2g}" if math.isfinite(s.p_holm) else ""
-            row.append(f"{s.verdict}: {_pct(s['mean'])} vs {_pct(s.rule)}{p}")
+            row.append(f"{s.verdict}: {pct(s['mean'])} vs {pct(s.rule)}{p}")
         lines.append(f"| `{method}` vs the rule (success) | " + " | ".join(row) + " |")
     lines += [
         "",
