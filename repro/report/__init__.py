@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import conditions, mechanism, regimes, screen, stats, sweep
+from repro.report import conditions, mechanism, regimes, screen, stats, sweep, training
 from repro.report.claims import (
     attribution_markdown,
     attribution_table,
@@ -55,8 +55,8 @@ def reference_data_dir(data_dir) -> Path:
 
 def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     """Write every figure (``figures_dir``) and Table IV as CSV and markdown (``tables_dir``),
-    the claims, and the supplementary skip sweep and dense-checkpoint runs when ``data_dir``
-    holds them (``supplementary/``).
+    the claims, what training episodes end in, and the supplementary skip sweep and
+    dense-checkpoint runs when ``data_dir`` holds them (``supplementary/``).
 
     Everything is first written into temporary directories next to the outputs and only
     renamed into place once all of it succeeded, so a failure leaves the previous set whole.
@@ -108,6 +108,12 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     if len(attribution):
         claims_text += attribution_markdown(attribution)
     atomic_write_text(tables_dir / "claims.md", claims_text)
+    outcomes = training.outcomes_table(ds, training.per_seed_outcomes(ds))
+    if len(outcomes):
+        atomic_write_text(tables_dir / "training_outcomes.csv", training.outcomes_csv(outcomes))
+        atomic_write_text(
+            tables_dir / "training_outcomes.md", training.outcomes_markdown(ds, outcomes)
+        )
     if sweep.has_sweep(data_dir):
         at = sweep.sweep_checkpoint(data_dir)
         sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds, at)
