@@ -27,3 +27,27 @@ def test_of_two_qualifying_stages_the_heading_rule_decides():
 def test_neither_qualifies_gives_stage_2():
     s = summary([(2, "dqn", 3, 0.05, math.nan), (3, "dqn", 3, 0.9, math.nan)])
     assert choose_stage(s)[0] == 2
+
+
+def test_summary_counts_what_training_reached(tmp_path):
+    """The training columns, recounted from the runs' episodes.csv."""
+    from test_report import METHODS, make_data
+
+    from repro.report.screen import screen_markdown, screen_summary
+
+    make_data(tmp_path / "screen" / "ros_gazebo_stage2", episodes=400)
+    table = screen_summary(tmp_path)
+    assert list(table["method"]) == list(METHODS) and set(table["stage"]) == {2}
+    for r in table.itertuples():
+        eps = [
+            pd.read_csv(tmp_path / f"screen/ros_gazebo_stage2/runs/{r.method}/seed{s}/episodes.csv")
+            for s in (0, 1, 2)
+        ]
+        goals = sum(int(e["goals_reached"].sum()) for e in eps) / 3
+        length = sum(e.loc[e["episode"] >= 300, "sim_time_s"].mean() for e in eps) / 3
+        assert r.training_goals == goals and goals > 0
+        assert math.isclose(r.late_episode_length_s, length, rel_tol=1e-12)
+    text = screen_markdown(table, *choose_stage(table))
+    first = table.iloc[0]
+    assert f"| {first.training_goals:.1f} | {first.late_episode_length_s:.1f} |" in text
+    assert math.isnan(table["heading_rule_success_rate"].iloc[0])  # no conditions sweep here

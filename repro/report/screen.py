@@ -22,15 +22,25 @@ from pathlib import Path
 
 import pandas as pd
 
-from repro.report import conditions
+from repro.report import conditions, training
+from repro.report.claims import EPSILON_FLOOR_EPISODE
 from repro.report.data import load
-from repro.report.tables import per_seed_eval
+from repro.report.tables import _f, per_seed_eval
 from repro.schema import method_label
 
 STAGES = (2, 3)
 CHECKPOINT = 500
 BAND = (0.2, 0.8)
 DEFAULT_STAGE = 2
+SUMMARY_COLUMNS = [
+    "stage",
+    "method",
+    "seeds",
+    "success_rate",
+    "heading_rule_success_rate",
+    "training_goals",  # goals reached in all training episodes, mean over seeds
+    "late_episode_length_s",  # mean training episode length from episode 300, over seeds
+]
 
 
 def screen_dir(data_dir: str | Path, stage: int) -> Path:
@@ -42,8 +52,9 @@ def has_screen(data_dir: str | Path) -> bool:
 
 
 def screen_summary(data_dir: str | Path) -> pd.DataFrame:
-    """Per stage and method: seeds and mean success at 500 episodes, and the heading rule's
-    success under the stage's condition of the sweep (NaN where not run)."""
+    """Per stage and method (``SUMMARY_COLUMNS``): seeds and mean success at 500 episodes, the
+    heading rule's success under the stage's condition of the sweep (NaN where not run), and
+    what training reached (goals in all episodes; episode length from episode 300)."""
     rule = {}
     if conditions.has_conditions(data_dir):
         seeds = conditions.per_seed(data_dir)
@@ -57,9 +68,13 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
         d = screen_dir(data_dir, s)
         if not (d / "runs").is_dir():
             continue
-        per_seed = per_seed_eval(load(d))
+        ds = load(d)
+        per_seed = per_seed_eval(ds)
         at = per_seed[per_seed["episodes"] == CHECKPOINT] if len(per_seed) else per_seed
+        outcomes = training.per_seed_outcomes(ds)
         for method, g in at.groupby("method", sort=False):
+            runs = [r for r in ds.runs_of(method) if r.episodes is not None]
+            late = outcomes[outcomes["method"] == method]
             rows.append(
                 {
                     "stage": s,
@@ -67,11 +82,17 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
                     "seeds": len(g),
                     "success_rate": float(g["success_rate"].mean()),
                     "heading_rule_success_rate": rule.get(s, math.nan),
+                    "training_goals": (
+                        sum(int(r.episodes["goals_reached"].sum()) for r in runs) / len(runs)
+                        if runs
+                        else math.nan
+                    ),
+                    "late_episode_length_s": (
+                        float(late["episode_length_s"].mean()) if len(late) else math.nan
+                    ),
                 }
             )
-    return pd.DataFrame(
-        rows, columns=["stage", "method", "seeds", "success_rate", "heading_rule_success_rate"]
-    )
+    return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
 
 
 def choose_stage(summary: pd.DataFrame) -> tuple[int, str]:
@@ -105,8 +126,14 @@ def screen_markdown(summary: pd.DataFrame, stage: int, why: str) -> str:
         "selection rule was fixed before the screen ran (issue 17; `repro/report/screen.py`). "
         "Exploratory: these runs are not part of any confirmatory test.",
         "",
-        "| stage | method | seeds | success at 500 | heading rule (sweep) |",
-        "|---:|---|---:|---:|---:|",
+        "Training columns, from `episodes.csv` (mean over seeds): the goals reached in all 500 "
+        f"training episodes, and the mean episode length from episode {EPSILON_FLOOR_EPISODE} "
+        "on. A goal stays after a collision or a time-out (the ROBOTIS rule), so a run that "
+        "cannot reach its current goal meets the same goal in every following episode.",
+        "",
+        "| stage | method | seeds | success at 500 | heading rule (sweep) "
+        "| training goals, episodes 1-500 | training episode length, s |",
+        "|---:|---|---:|---:|---:|---:|---:|",
     ]
     for r in summary.itertuples():
         rule = (
@@ -116,7 +143,8 @@ def screen_markdown(summary: pd.DataFrame, stage: int, why: str) -> str:
         )
         lines.append(
             f"| {r.stage} | {method_label(r.method)} | {r.seeds} | "
-            f"{100 * r.success_rate:.0f}% | {rule} |"
+            f"{100 * r.success_rate:.0f}% | {rule} | {_f(r.training_goals, '.1f')} "
+            f"| {_f(r.late_episode_length_s, '.1f')} |"
         )
     lines += ["", f"**Chosen: stage {stage}** ({why}).", ""]
     return "\n".join(lines)
