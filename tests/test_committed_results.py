@@ -78,6 +78,32 @@ def test_all_committed_runs_are_finished_and_share_one_code_version():
     assert len(versions) == 1, versions
 
 
+# Issue 17 reruns every grid under one code version. Until a grid of the first reproduction
+# is replaced (or leaves data/), its runs must still carry that reproduction's version, and
+# every other committed run the version of the code as it is now: a change of the training
+# path (repro.runs.TRAINING_PATH) fails here until every grid is rerun. Empty this once the
+# last first-reproduction grid is gone.
+FIRST_REPRODUCTION = "cb03921e3fe6ff7f"
+AWAITING_RERUN = ("data/runs/", "data/supplementary/")
+
+
+@pytest.mark.skipif(not _ls("data/*manifest.json"), reason="no committed runs")
+def test_every_committed_manifest_carries_this_codes_version():
+    import json
+
+    from repro.runs import CODE_VERSION
+
+    names = _ls("data/*manifest.json")  # git's pathspec * spans directories
+    wrong = []
+    for name in names:
+        manifest = json.loads((ROOT / name).read_text())
+        want = FIRST_REPRODUCTION if name.startswith(AWAITING_RERUN) else CODE_VERSION
+        if manifest["versions"]["repro_code"] != want or manifest["status"] != "finished":
+            wrong.append(f"{name}: {manifest['versions']['repro_code']} ({manifest['status']})")
+    assert any(not n.startswith(AWAITING_RERUN) for n in names)  # the check has a subject
+    assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
+
+
 CKPTS = (500, 1000, 3000)  # the main grid's checkpoints
 CURVE = DATA / "supplementary" / "dqn_checkpoints" / "runs" / "dqn"
 
