@@ -21,6 +21,7 @@ METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
 CHECKPOINTS = (500, 1000, 3000)
 # Known success probabilities per method and checkpoint (each seed gets its own count).
 BASE = {"dqn": 0.3, "dqn_gru": 0.45, "dqn_gru_skip": 0.7}
+BASE |= {"dqn_nodrop": 0.35, "dqn_stack": 0.4, "dqn_skip": 0.5}  # the ablations (issue 12)
 
 
 def write_run(
@@ -84,12 +85,14 @@ def write_run(
         write_manifest(run_dir, files, method=method, seed=seed)
 
 
-def make_data(root: Path, seeds=(0, 1, 2), episodes: int = 120, skip=(), unfinished=()) -> Path:
+def make_data(
+    root: Path, seeds=(0, 1, 2), episodes: int = 120, skip=(), unfinished=(), methods=METHODS
+) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     (root / "grid.json").write_text(
         json.dumps(
             {
-                "methods": list(METHODS),
+                "methods": list(methods),
                 "seeds": list(seeds),
                 "episodes": episodes,
                 "checkpoints": list(CHECKPOINTS),
@@ -97,7 +100,7 @@ def make_data(root: Path, seeds=(0, 1, 2), episodes: int = 120, skip=(), unfinis
             }
         )
     )
-    for m in METHODS:
+    for m in methods:
         for s in seeds:
             if (m, s) in skip:
                 continue
@@ -333,3 +336,37 @@ def test_dense_checkpoint_runs_get_their_own_tables_and_figures(tmp_path):
     assert set(main["seeds"]) == {2} and set(curve["seeds"]) == {1}
     assert (tmp_path / "figures" / sub / "success_rate.png").stat().st_size > 0
     assert not (tmp_path / "tables" / "supplementary" / "ignored_dir").exists()
+
+
+def test_outputs_whose_data_left_are_removed_and_nothing_else(tmp_path, capsys):
+    import shutil
+
+    from repro.report import OUTPUT_NAMES
+
+    data = make_data(tmp_path / "data", seeds=(0, 1), methods=tuple(BASE))  # with ablations
+    make_data(tmp_path / "data" / "ros_gazebo", seeds=(0, 1))
+    make_data(tmp_path / "data" / "supplementary" / "dqn_checkpoints", seeds=(1,))
+    figures, tables = tmp_path / "figures", tmp_path / "tables"
+    make_all(data, figures, tables)
+    made = [p for p in (*figures.rglob("*"), *tables.rglob("*")) if p.is_file()]
+    assert {p.name for p in made} <= OUTPUT_NAMES  # the list knows every name it writes
+    assert (figures / "fig6_total_reward_ablations.png").is_file()
+    assert (tables / "ros_gazebo" / "claims.md").is_file()
+    keep = [figures / "gifs" / "dqn.gif", figures / "ros_gazebo" / "notes.txt", tables / "x.md"]
+    for p in keep:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text("not an output of make_all")
+
+    shutil.rmtree(data / "ros_gazebo")
+    shutil.rmtree(data / "supplementary")
+    capsys.readouterr()
+    make_all(data, figures, tables)
+    assert "removed" in capsys.readouterr().err
+    assert not (tables / "ros_gazebo").exists() and not (tables / "supplementary").exists()
+    assert not (figures / "supplementary").exists()
+    assert [p.name for p in (figures / "ros_gazebo").iterdir()] == ["notes.txt"]
+    assert all(p.read_text() == "not an output of make_all" for p in keep)
+    # the top-level outputs were written again, not removed
+    assert {p.name for p in made if p.parent in (figures, tables)} == {
+        p.name for p in (*figures.iterdir(), *tables.iterdir()) if p.is_file() and p.name != "x.md"
+    }

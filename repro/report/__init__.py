@@ -30,6 +30,35 @@ __all__ = ["Dataset", "load", "make_all", "stats"]
 
 NOT_REGIMES = ("runs", "conditions", "supplementary", "screen")
 
+# Every file name ``make_all`` writes, in any of its output directories. An output of these
+# names that a run of ``make_all`` did not write again is stale (its data left) and is
+# removed; anything else there (``figures/gifs/``, a user's own files) is left alone.
+OUTPUT_NAMES = frozenset(
+    {
+        "table_iv.csv",
+        "table_iv.md",
+        "claims.md",
+        "training_outcomes.csv",
+        "training_outcomes.md",
+        "skip_sweep.csv",
+        "skip_sweep.md",
+        "screen.md",
+        "screen.json",
+        "conditions.csv",
+        "conditions.md",
+        "skip_latency.csv",
+        "skip_latency.md",
+        "short_answer.md",
+        "conditions.png",
+        "regimes.png",
+        "success_rate.png",
+        "trajectories.png",
+        *(f"{fig}.{fmt}" for fig in ("fig6_total_reward", "fig7_max_q") for fmt in ("png", "pdf")),
+        "fig6_total_reward_ablations.png",
+        "fig7_max_q_ablations.png",
+    }
+)
+
 
 def regime_dirs(data_dir) -> list[Path]:
     """``<data>/<regime>/`` directories holding a grid of their own (``runs/``)."""
@@ -60,8 +89,10 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
 
     Everything is first written into temporary directories next to the outputs and only
     renamed into place once all of it succeeded, so a failure leaves the previous set whole.
-    Returns the warnings (missing, unfinished or partial runs), which are also printed to
-    stderr; whatever data is present is still drawn.
+    Then the outputs of an earlier call that this one did not write (``OUTPUT_NAMES``: a
+    regime or supplementary grid whose data left) are removed, so the output directories
+    hold exactly what the data gives. Returns the warnings (missing, unfinished or partial
+    runs), which are also printed to stderr; whatever data is present is still drawn.
     """
     finals = [Path(figures_dir), Path(tables_dir)]
     staged = []
@@ -71,14 +102,31 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-")))
         warnings = _make_all(data_dir, staged[0], staged[1])
         for tmp, final in zip(staged, finals, strict=True):
+            written = set()
             for f in sorted(p for p in tmp.rglob("*") if p.is_file()):
                 target = final / f.relative_to(tmp)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(f, target)
+                written.add(target)
+            _remove_stale(final, written)
     finally:
         for tmp in staged:
             shutil.rmtree(tmp, ignore_errors=True)
     return warnings
+
+
+def _remove_stale(final: Path, written: set[Path]) -> None:
+    """Remove ``final``'s files named in ``OUTPUT_NAMES`` that are not in ``written``, and the
+    directories below ``final`` that this leaves empty."""
+    emptied = set()
+    for f in sorted(p for p in final.rglob("*") if p.is_file() and p.name in OUTPUT_NAMES):
+        if f not in written:
+            f.unlink()
+            print(f"removed {f}: no data for it any more", file=sys.stderr)
+            emptied.update(d for d in f.parents if final in d.parents)
+    for d in sorted(emptied, key=lambda d: len(d.parts), reverse=True):
+        if not any(d.iterdir()):
+            d.rmdir()
 
 
 def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
