@@ -370,3 +370,14 @@ def test_outputs_whose_data_left_are_removed_and_nothing_else(tmp_path, capsys):
     assert {p.name for p in made if p.parent in (figures, tables)} == {
         p.name for p in (*figures.iterdir(), *tables.iterdir()) if p.is_file() and p.name != "x.md"
     }
+
+
+def test_an_obstacle_regime_says_the_papers_numbers_are_another_task(tmp_path):
+    data = make_data(tmp_path / "data", seeds=(0, 1))
+    make_data(tmp_path / "data" / "ros_gazebo_stage3", seeds=(0, 1))
+    for run in (tmp_path / "data" / "ros_gazebo_stage3" / "runs").glob("*/seed*"):
+        (run / "config.json").write_text(json.dumps({"task": {"stage": 3}}))
+    make_all(data, tmp_path / "f", tmp_path / "t")
+    note = "These runs trained on stage 3, with obstacles: another task"
+    assert note in (tmp_path / "t" / "ros_gazebo_stage3" / "table_iv.md").read_text()
+    assert "These runs trained on stage" not in (tmp_path / "t" / "table_iv.md").read_text()

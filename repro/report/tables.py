@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
-from repro.report.data import Dataset
+from repro.report.data import Dataset, _recorded_config
 from repro.schema import ABLATION_METHODS, PAPER_METHODS, method_label, method_sort_key
 
 # Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
@@ -159,6 +159,12 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
     return frame
 
 
+def task_stages(ds: Dataset) -> set[int]:
+    """The arena stages the runs of ``ds`` trained on (each run's ``config.json``)."""
+    configs = (_recorded_config(run.path) for run in ds.runs.values())
+    return {int(c.get("task", {}).get("stage", 1)) for c in configs if c is not None}
+
+
 def _f(x: float, fmt: str, unit: str = "") -> str:
     return "–" if x is None or not np.isfinite(x) else format(x, fmt) + unit
 
@@ -220,6 +226,15 @@ def table_iv_markdown(
         "seeds. Paper: Table IV of Kim, Nengroo, Har (single numbers, no seeds or intervals "
         "reported).",
         "",
+    ]
+    if task_stages(ds) - {1}:
+        out += [
+            "The paper's numbers are from its testbed, walls only (stage 1). These runs trained "
+            f"on stage {', '.join(map(str, sorted(task_stages(ds) - {1})))}, with obstacles: "
+            "another task, so the paper's columns are context here, not a target.",
+            "",
+        ]
+    out += [
         "| method | episodes | seeds | success rate (ours) | success rate (paper) "
         "| time to goal, s (ours) | time to goal, s (paper) | note |",
         "|---|---:|---:|---|---:|---|---:|---|",
