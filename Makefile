@@ -1,5 +1,7 @@
 # One entry point for users and CI. Every target creates the venv when it is missing.
 PYTHON_SYS ?= python3
+# Extra pip options for creating the venv, e.g. PyTorch's CPU index (README, Quick start).
+PIP_ARGS   ?=
 VENV       := .venv
 PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
@@ -29,7 +31,6 @@ TABLES        ?= paper_tables
 # The report quotes paper_tables/: refreshed only when the tables are the committed ones.
 REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
 
-export MUJOCO_GL ?= egl
 export PYTHONHASHSEED = 0
 
 .PHONY: venv reproduce reproduce-all ablations screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
@@ -39,7 +40,7 @@ venv: $(STAMP)
 $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	test -x $(PY) || $(PYTHON_SYS) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r requirements.lock -r requirements-dev.lock
+	$(PY) -m pip install --quiet $(PIP_ARGS) -r requirements.lock -r requirements-dev.lock
 	$(PY) -m pip uninstall --quiet --yes repro 2>/dev/null || true  # the old distribution name
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
@@ -81,7 +82,7 @@ obstacles: $(STAMP)
 # Every grid of the second reproduction (issue 17), in its order, then the conditions sweep
 # and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
 # the chosen obstacle stage (6 methods), the conditions sweep. Resumable: rerun until done.
-# About 15-17 h on 2 cores (README, Speed).
+# About 15-17 h on 2 cores of the project machine (README, Speed: the measured grid times).
 reproduce-all: $(STAMP)
 	$(MAKE) reproduce
 	$(MAKE) ablations
