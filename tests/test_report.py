@@ -381,3 +381,26 @@ def test_an_obstacle_regime_says_the_papers_numbers_are_another_task(tmp_path):
     note = "These runs trained on stage 3, with obstacles: another task"
     assert note in (tmp_path / "t" / "ros_gazebo_stage3" / "table_iv.md").read_text()
     assert "These runs trained on stage" not in (tmp_path / "t" / "table_iv.md").read_text()
+
+
+@pytest.mark.parametrize("stage, cylinders, rings", [(1, 0, 0), (2, 4, 0), (3, 4, 2)])
+def test_trajectories_draw_the_stages_cylinders(stage, cylinders, rings):
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from repro.env.navigation import OBSTACLE_POSITIONS, OBSTACLE_RADIUS
+    from repro.report.figures import _draw_obstacles
+
+    fig, ax = plt.subplots()
+    handles = _draw_obstacles(ax, {stage})
+    circles = [p for p in ax.patches if isinstance(p, Circle)]
+    filled = [c for c in circles if c.get_fill()]
+    assert len(filled) == cylinders and len(circles) - len(filled) == rings
+    assert len(handles) == (cylinders > 0) + (rings > 0)
+    if cylinders:
+        assert sorted(c.center for c in filled) == sorted(OBSTACLE_POSITIONS)
+        assert {c.radius for c in filled} == {OBSTACLE_RADIUS}
+    if rings:  # the band a cylinder's edge sweeps about the origin, 0.6 * sqrt(2) -+ 0.15 m
+        radii = sorted(c.radius for c in circles if not c.get_fill())
+        assert radii == pytest.approx([0.6 * 2**0.5 - 0.15, 0.6 * 2**0.5 + 0.15])
+    plt.close(fig)

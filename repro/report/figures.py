@@ -17,11 +17,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from scipy import stats as sps  # noqa: E402
 
 from repro.artifacts import atomic_write_bytes  # noqa: E402
 from repro.report.data import Dataset  # noqa: E402
+from repro.report.tables import task_stages  # noqa: E402
 from repro.schema import (  # noqa: E402
     ABLATION_METHODS,
     ARENA_HALF_WIDTH,
@@ -254,9 +255,30 @@ def _pick_paths(ds: Dataset, method: str, checkpoint: int | None):
     return None, None
 
 
+def _draw_obstacles(ax, stages: set[int]) -> list:
+    """The cylinders of stage 2 (static) or 3 (circling the origin: drawn where every case
+    starts them, with the band they sweep); legend handles of what was drawn."""
+    if not stages - {1}:
+        return []
+    # The simulator's module, imported only here: a walls-only report needs no simulator.
+    from repro.env.navigation import OBSTACLE_POSITIONS, OBSTACLE_RADIUS
+
+    for x, y in OBSTACLE_POSITIONS:
+        ax.add_patch(Circle((x, y), OBSTACLE_RADIUS, color="0.55", zorder=3))
+    handles = [Line2D([], [], ls="", marker="o", ms=9, color="0.55", label="cylinder (start)")]
+    if 3 in stages:
+        ring = float(np.hypot(*OBSTACLE_POSITIONS[0]))
+        for r in (ring - OBSTACLE_RADIUS, ring + OBSTACLE_RADIUS):
+            ax.add_patch(Circle((0, 0), r, fill=False, ls=":", lw=1, color="0.4", zorder=2))
+        handles.append(Line2D([], [], ls=":", color="0.4", label="band the cylinders sweep"))
+    return handles
+
+
 def trajectory_figure(ds: Dataset):
     methods = [m for m in panel_methods(ds) if m in ds.methods or m in PAPER_METHODS]
     last = max(ds.checkpoints) if ds.checkpoints else None
+    stages = task_stages(ds)
+    obstacle_handles = []
     fig, axes = plt.subplots(
         1, len(methods), figsize=(4.6 * len(methods), 5.6), squeeze=False, layout="constrained"
     )
@@ -280,6 +302,7 @@ def trajectory_figure(ds: Dataset):
         label = f"({chr(ord('a') + i)}) {method_label(method)}"
         run, ckpt = _pick_paths(ds, method, last)
         ax.plot(*START_POSE[:2], marker="*", ms=14, color="black", zorder=5)
+        obstacle_handles = _draw_obstacles(ax, stages)
         if run is None:
             ax.set_title(f"{label}\nno evaluation paths", fontsize=9)
             continue
@@ -322,6 +345,7 @@ def trajectory_figure(ds: Dataset):
     handles += [
         Line2D([], [], ls="", marker="X", color="0.5", mec="black", label="goal"),
         Line2D([], [], ls="", marker="*", ms=12, color="black", label="start (0, 0)"),
+        *obstacle_handles,
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
     fig.suptitle(
