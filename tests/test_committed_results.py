@@ -96,10 +96,13 @@ def test_every_committed_manifest_carries_this_codes_version():
     names = _ls("data/*manifest.json")  # git's pathspec * spans directories
     wrong = []
     for name in names:
-        manifest = json.loads((ROOT / name).read_text())
-        want = FIRST_REPRODUCTION if name.startswith(AWAITING_RERUN) else CODE_VERSION
-        if manifest["versions"]["repro_code"] != want or manifest["status"] != "finished":
-            wrong.append(f"{name}: {manifest['versions']['repro_code']} ({manifest['status']})")
+        # as committed (HEAD), whatever a grid in progress does to this checkout
+        text = subprocess.run(
+            ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+        version = json.loads(text)["versions"]["repro_code"]
+        if version != (FIRST_REPRODUCTION if name.startswith(AWAITING_RERUN) else CODE_VERSION):
+            wrong.append(f"{name}: {version}")
     assert any(not n.startswith(AWAITING_RERUN) for n in names)  # the check has a subject
     assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
 

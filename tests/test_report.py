@@ -341,18 +341,23 @@ def test_dense_checkpoint_runs_get_their_own_tables_and_figures(tmp_path):
 def test_outputs_whose_data_left_are_removed_and_nothing_else(tmp_path, capsys):
     import shutil
 
-    from repro.report import OUTPUT_NAMES
+    from repro.report import RECORD
 
     data = make_data(tmp_path / "data", seeds=(0, 1), methods=tuple(BASE))  # with ablations
     make_data(tmp_path / "data" / "ros_gazebo", seeds=(0, 1))
     make_data(tmp_path / "data" / "supplementary" / "dqn_checkpoints", seeds=(1,))
     figures, tables = tmp_path / "figures", tmp_path / "tables"
     make_all(data, figures, tables)
-    made = [p for p in (*figures.rglob("*"), *tables.rglob("*")) if p.is_file()]
-    assert {p.name for p in made} <= OUTPUT_NAMES  # the list knows every name it writes
+    made = {p for p in (*figures.rglob("*"), *tables.rglob("*")) if p.is_file()}
+    for d in (figures, tables):  # each directory records exactly what was written into it
+        listed = {d / n for n in (d / RECORD).read_text().splitlines()}
+        assert listed == {p for p in made if d in p.parents and p.name != RECORD}
     assert (figures / "fig6_total_reward_ablations.png").is_file()
-    assert (tables / "ros_gazebo" / "claims.md").is_file()
-    keep = [figures / "gifs" / "dqn.gif", figures / "ros_gazebo" / "notes.txt", tables / "x.md"]
+    keep = [
+        figures / "gifs" / "dqn.gif",
+        figures / "ros_gazebo" / "notes.txt",
+        tables / "old" / "table_iv.md",  # a user's copy, under an output's name
+    ]
     for p in keep:
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text("not an output of make_all")
@@ -366,10 +371,24 @@ def test_outputs_whose_data_left_are_removed_and_nothing_else(tmp_path, capsys):
     assert not (figures / "supplementary").exists()
     assert [p.name for p in (figures / "ros_gazebo").iterdir()] == ["notes.txt"]
     assert all(p.read_text() == "not an output of make_all" for p in keep)
-    # the top-level outputs were written again, not removed
-    assert {p.name for p in made if p.parent in (figures, tables)} == {
-        p.name for p in (*figures.iterdir(), *tables.iterdir()) if p.is_file() and p.name != "x.md"
-    }
+    top = {p for p in made if p.parent in (figures, tables)}
+    assert all(p.is_file() for p in top)  # the grid's own outputs were written again
+
+
+@pytest.mark.parametrize("layout", ["same", "figures_in_tables", "tables_in_figures"])
+def test_overlapping_output_directories_keep_every_output(tmp_path, layout):
+    data = make_data(tmp_path / "data", seeds=(0, 1))
+    out = tmp_path / "out"
+    figures, tables = {
+        "same": (out, out),
+        "figures_in_tables": (out / "figures", out),
+        "tables_in_figures": (out, out / "tables"),
+    }[layout]
+    make_all(data, tmp_path / "apart" / "f", tmp_path / "apart" / "t")
+    expected = {p.name for p in (tmp_path / "apart").rglob("*") if p.is_file()}
+    for _ in range(2):  # the second call reads the records the first one wrote
+        make_all(data, figures, tables)
+        assert {p.name for p in out.rglob("*") if p.is_file()} == expected
 
 
 def test_an_obstacle_regime_says_the_papers_numbers_are_another_task(tmp_path):

@@ -40,7 +40,7 @@ def test_measures_equal_hand_counts_over_episodes_from_300(tmp_path):
     for s in SEEDS:
         row = per_seed[(per_seed["method"] == "dqn") & (per_seed["seed"] == s)].iloc[0]
         assert row["episodes"] == late
-        assert row["collision_share"] == pytest.approx(crashes / late, rel=1e-12)
+        assert row["collision_fraction"] == pytest.approx(crashes / late, rel=1e-12)
         goals = (late - crashes) * (2 + s)
         seconds = crashes * 10.0 + (late - crashes) * 50.0
         assert row["goals_per_episode"] == pytest.approx(goals / late, rel=1e-12)
@@ -58,7 +58,7 @@ def test_measures_equal_hand_counts_over_episodes_from_300(tmp_path):
     # identical seeds: the CI collapses onto the value
     assert gru["goals_per_minute"] == pytest.approx(4.8)
     assert gru["goals_per_minute_ci_low"] == gru["goals_per_minute_ci_high"] == pytest.approx(4.8)
-    assert gru["collision_share"] == 0.0 and gru["episode_length_s"] == 50.0
+    assert gru["collision_fraction"] == 0.0 and gru["episode_length_s"] == 50.0
 
     text = outcomes_markdown(ds, table)
     assert "| DQN + GRU | 3 | 4.00 [4.00, 4.00] | 4.80 [4.80, 4.80] | 0.0% [0.0, 0.0] |" in text
@@ -73,3 +73,15 @@ def test_runs_without_late_episodes_are_left_out(tmp_path):
     )
     assert per_seed_outcomes(ds).empty
     assert outcomes_table(ds, per_seed_outcomes(ds)).empty
+
+
+def test_an_unfinished_run_counts_with_its_episodes_so_far_and_is_said(tmp_path):
+    e = np.arange(1, 351)
+    ep = pd.DataFrame({"episode": e, "sim_time_s": 50.0, "goals_reached": 3, "collided": 0})
+    runs = {("dqn", s): Run("dqn", s, tmp_path, s != 1, ep) for s in SEEDS}
+    ds = Dataset(tmp_path, runs, ["dqn"], list(SEEDS), [], 400, [])
+    table = outcomes_table(ds, per_seed_outcomes(ds))
+    assert table.iloc[0]["seeds"] == 3 and table.iloc[0]["unfinished"] == 1
+    text = outcomes_markdown(ds, table)
+    assert "| DQN alone | 3 (1 unfinished) | 3.00 [3.00, 3.00] |" in text
+    assert "An unfinished run counts with the episodes it has so far." in text

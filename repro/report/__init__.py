@@ -1,6 +1,7 @@
 """Report: Fig. 6, Fig. 7, success rate, trajectories and Table IV from the grid's CSV files.
 
-Reads CSV only (no torch, no simulator), so it runs wherever the data directory is.
+Reads CSV only (no torch, no simulator run), so it runs wherever the data directory is; the
+trajectories of an obstacle stage import the env module for the cylinders' geometry.
 ``make_all`` raises ``repro.artifacts.CorruptFileError`` (one line, naming the file) when a
 finished run's files do not match its manifest or a CSV is malformed.
 """
@@ -23,41 +24,24 @@ from repro.report.claims import (
 )
 from repro.report.data import Dataset, load
 from repro.report.figures import make_figures, write_figure
-from repro.report.tables import per_seed_eval, table_iv, table_iv_csv, table_iv_markdown
+from repro.report.tables import (
+    csv_text,
+    per_seed_eval,
+    table_iv,
+    table_iv_csv,
+    table_iv_markdown,
+)
 
 __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
 NOT_REGIMES = ("runs", "conditions", "supplementary", "screen")
 
-# Every file name ``make_all`` writes, in any of its output directories. An output of these
-# names that a run of ``make_all`` did not write again is stale (its data left) and is
-# removed; anything else there (``figures/gifs/``, a user's own files) is left alone.
-OUTPUT_NAMES = frozenset(
-    {
-        "table_iv.csv",
-        "table_iv.md",
-        "claims.md",
-        "training_outcomes.csv",
-        "training_outcomes.md",
-        "skip_sweep.csv",
-        "skip_sweep.md",
-        "screen.md",
-        "screen.json",
-        "conditions.csv",
-        "conditions.md",
-        "skip_latency.csv",
-        "skip_latency.md",
-        "short_answer.md",
-        "conditions.png",
-        "regimes.png",
-        "success_rate.png",
-        "trajectories.png",
-        *(f"{fig}.{fmt}" for fig in ("fig6_total_reward", "fig7_max_q") for fmt in ("png", "pdf")),
-        "fig6_total_reward_ablations.png",
-        "fig7_max_q_ablations.png",
-    }
-)
+# In each output directory, the files the last ``make_all`` wrote there (relative paths, one
+# a line). An output listed there that a call does not write again is stale (its data left)
+# and is removed; nothing make_all did not write is ever touched (``figures/gifs/``, a
+# user's own files).
+RECORD = ".generated"
 
 
 def regime_dirs(data_dir) -> list[Path]:
@@ -89,10 +73,11 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
 
     Everything is first written into temporary directories next to the outputs and only
     renamed into place once all of it succeeded, so a failure leaves the previous set whole.
-    Then the outputs of an earlier call that this one did not write (``OUTPUT_NAMES``: a
-    regime or supplementary grid whose data left) are removed, so the output directories
-    hold exactly what the data gives. Returns the warnings (missing, unfinished or partial
-    runs), which are also printed to stderr; whatever data is present is still drawn.
+    Then the outputs of an earlier call that this one did not write (listed in each output
+    directory's ``RECORD``: a regime or supplementary grid whose data left) are removed, so
+    the outputs are exactly what the data gives. Returns the warnings (missing, unfinished
+    or partial runs), which are also printed to stderr; whatever data is present is still
+    drawn.
     """
     finals = [Path(figures_dir), Path(tables_dir)]
     staged = []
@@ -101,13 +86,15 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             final.parent.mkdir(parents=True, exist_ok=True)
             staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-")))
         warnings = _make_all(data_dir, staged[0], staged[1])
+        written = set()
         for tmp, final in zip(staged, finals, strict=True):
-            written = set()
             for f in sorted(p for p in tmp.rglob("*") if p.is_file()):
                 target = final / f.relative_to(tmp)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(f, target)
-                written.add(target)
+                written.add(target.resolve())
+        # Both directories' files count as written for each (they may be one, or nested).
+        for final in dict.fromkeys(f.resolve() for f in finals):
             _remove_stale(final, written)
     finally:
         for tmp in staged:
@@ -116,17 +103,23 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
 
 
 def _remove_stale(final: Path, written: set[Path]) -> None:
-    """Remove ``final``'s files named in ``OUTPUT_NAMES`` that are not in ``written``, and the
-    directories below ``final`` that this leaves empty."""
+    """Remove the files ``final``'s record lists that are not in ``written`` (and directories
+    this empties), then record the written files below ``final``."""
+    record = final / RECORD
+    listed = record.read_text().splitlines() if record.is_file() else []
     emptied = set()
-    for f in sorted(p for p in final.rglob("*") if p.is_file() and p.name in OUTPUT_NAMES):
-        if f not in written:
-            f.unlink()
-            print(f"removed {f}: no data for it any more", file=sys.stderr)
-            emptied.update(d for d in f.parents if final in d.parents)
+    for name in listed:
+        f = (final / name).resolve()
+        if f in written or final not in f.parents or not f.is_file():
+            continue
+        f.unlink()
+        print(f"removed {f}: no data for it any more", file=sys.stderr)
+        emptied.update(d for d in f.parents if final in d.parents)
     for d in sorted(emptied, key=lambda d: len(d.parts), reverse=True):
         if not any(d.iterdir()):
             d.rmdir()
+    mine = sorted(str(f.relative_to(final)) for f in written if final in f.parents)
+    atomic_write_text(record, "".join(f"{name}\n" for name in mine))
 
 
 def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
@@ -158,7 +151,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     atomic_write_text(tables_dir / "claims.md", claims_text)
     outcomes = training.outcomes_table(ds, training.per_seed_outcomes(ds))
     if len(outcomes):
-        atomic_write_text(tables_dir / "training_outcomes.csv", training.outcomes_csv(outcomes))
+        atomic_write_text(tables_dir / "training_outcomes.csv", csv_text(outcomes))
         atomic_write_text(
             tables_dir / "training_outcomes.md", training.outcomes_markdown(ds, outcomes)
         )

@@ -58,20 +58,25 @@ def _per_seed_training(ds: Dataset, measure) -> dict[str, np.ndarray]:
     return out
 
 
-def _collision_fraction(ep: pd.DataFrame) -> float:
-    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]
+def late_episodes(ep: pd.DataFrame) -> pd.DataFrame:
+    """The episodes after epsilon reaches its floor: C3's window (and the training table's)."""
+    return ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]
+
+
+def collision_fraction(ep: pd.DataFrame) -> float:
+    late = late_episodes(ep)
     return float(late["collided"].mean()) if len(late) else math.nan
 
 
 def _reward_spread(ep: pd.DataFrame) -> float:
-    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]
+    late = late_episodes(ep)
     return float(late["total_reward"].std(ddof=1)) if len(late) > 1 else math.nan
 
 
 def _reward_cv(ep: pd.DataFrame) -> float:
     """Spread relative to level (SD / |mean|): a method with lower reward has a smaller SD for
     that reason alone."""
-    late = ep[ep["episode"] >= EPSILON_FLOOR_EPISODE]["total_reward"]
+    late = late_episodes(ep)["total_reward"]
     if len(late) < 2 or late.mean() == 0:
         return math.nan
     return float(late.std(ddof=1) / abs(late.mean()))
@@ -179,7 +184,7 @@ def claims_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
         "C3",
         f"collision fraction, episodes >= {EPSILON_FLOOR_EPISODE}",
         "all",
-        _per_seed_training(ds, _collision_fraction),
+        _per_seed_training(ds, collision_fraction),
         False,
         proposed_vs_dqn,
     )
@@ -284,7 +289,7 @@ def attribution_table(ds: Dataset, per_seed: pd.DataFrame) -> pd.DataFrame:
                 samples[m] = np.asarray(v, dtype=float)[np.isfinite(v)]
             rows += _attribution_family(column, ckpt, samples, pairs)
     for measure, episodes, fn in (
-        (f"collision fraction, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _collision_fraction),
+        (f"collision fraction, episodes >= {EPSILON_FLOOR_EPISODE}", "all", collision_fraction),
         (f"std of total reward, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _reward_spread),
         (f"CV of total reward, episodes >= {EPSILON_FLOOR_EPISODE}", "all", _reward_cv),
         ("mean max-Q, episodes 1-500", "1-500", _early_max_q),

@@ -46,6 +46,7 @@ class Run:
     episodes: pd.DataFrame | None
     evals: dict[int, pd.DataFrame] = field(default_factory=dict)
     path_files: dict[int, Path] = field(default_factory=dict)
+    config: dict | None = None  # the manifest's config (finished), else config.json
 
     @property
     def name(self) -> str:
@@ -70,6 +71,12 @@ class Dataset:
 
     def runs_of(self, method: str) -> list[Run]:
         return [self.runs[k] for k in sorted(self.runs) if k[0] == method]
+
+    @property
+    def stages(self) -> set[int]:
+        """The arena stages the runs trained on (their recorded configs; 1 where unsaid)."""
+        tasks = (run.config.get("task") or {} for run in self.runs.values() if run.config)
+        return {int(task.get("stage", 1)) for task in tasks}
 
 
 def _recorded_config(run_dir: Path) -> dict | None:
@@ -113,7 +120,8 @@ def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run
     episodes = read_csv_checked(ep_file, EPISODE_COLUMNS) if ep_file.exists() else None
     if episodes is not None:
         episodes = episodes.sort_values("episode", kind="stable").reset_index(drop=True)
-    run = Run(method, seed, run_dir, finished, episodes)
+    config = recorded if isinstance(recorded, dict) else None
+    run = Run(method, seed, run_dir, finished, episodes, config=config)
     for f in sorted(run_dir.iterdir()):
         m = _EVAL_FILE.match(f.name) or _PATHS_FILE.match(f.name)
         if not m:

@@ -22,7 +22,6 @@ from scipy import stats as sps  # noqa: E402
 
 from repro.artifacts import atomic_write_bytes  # noqa: E402
 from repro.report.data import Dataset  # noqa: E402
-from repro.report.tables import task_stages  # noqa: E402
 from repro.schema import (  # noqa: E402
     ABLATION_METHODS,
     ARENA_HALF_WIDTH,
@@ -277,7 +276,7 @@ def _draw_obstacles(ax, stages: set[int]) -> list:
 def trajectory_figure(ds: Dataset):
     methods = [m for m in panel_methods(ds) if m in ds.methods or m in PAPER_METHODS]
     last = max(ds.checkpoints) if ds.checkpoints else None
-    stages = task_stages(ds)
+    stages = ds.stages
     obstacle_handles = []
     fig, axes = plt.subplots(
         1, len(methods), figsize=(4.6 * len(methods), 5.6), squeeze=False, layout="constrained"

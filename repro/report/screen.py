@@ -25,7 +25,7 @@ import pandas as pd
 from repro.report import conditions, training
 from repro.report.claims import EPSILON_FLOOR_EPISODE
 from repro.report.data import load
-from repro.report.tables import _f, per_seed_eval
+from repro.report.tables import fmt_value, per_seed_eval
 from repro.schema import method_label
 
 STAGES = (2, 3)
@@ -38,7 +38,7 @@ SUMMARY_COLUMNS = [
     "seeds",
     "success_rate",
     "heading_rule_success_rate",
-    "training_goals",  # goals reached in all training episodes, mean over seeds
+    "training_goals",  # goals reached in training episodes 1-CHECKPOINT, mean over seeds
     "late_episode_length_s",  # mean training episode length from episode 300, over seeds
 ]
 
@@ -54,7 +54,8 @@ def has_screen(data_dir: str | Path) -> bool:
 def screen_summary(data_dir: str | Path) -> pd.DataFrame:
     """Per stage and method (``SUMMARY_COLUMNS``): seeds and mean success at 500 episodes, the
     heading rule's success under the stage's condition of the sweep (NaN where not run), and
-    what training reached (goals in all episodes; episode length from episode 300)."""
+    what training reached over the same seeds (goals in episodes 1-500; episode length from
+    episode 300)."""
     rule = {}
     if conditions.has_conditions(data_dir):
         seeds = conditions.per_seed(data_dir)
@@ -73,8 +74,10 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
         at = per_seed[per_seed["episodes"] == CHECKPOINT] if len(per_seed) else per_seed
         outcomes = training.per_seed_outcomes(ds)
         for method, g in at.groupby("method", sort=False):
-            runs = [r for r in ds.runs_of(method) if r.episodes is not None]
-            late = outcomes[outcomes["method"] == method]
+            # the training columns over the same seeds as the success column
+            seeds = set(g["seed"])
+            runs = [r for r in ds.runs_of(method) if r.seed in seeds and r.episodes is not None]
+            late = outcomes[(outcomes["method"] == method) & outcomes["seed"].isin(seeds)]
             rows.append(
                 {
                     "stage": s,
@@ -83,7 +86,7 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
                     "success_rate": float(g["success_rate"].mean()),
                     "heading_rule_success_rate": rule.get(s, math.nan),
                     "training_goals": (
-                        sum(int(r.episodes["goals_reached"].sum()) for r in runs) / len(runs)
+                        sum(_goals_until(r.episodes, CHECKPOINT) for r in runs) / len(runs)
                         if runs
                         else math.nan
                     ),
@@ -93,6 +96,10 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+
+
+def _goals_until(episodes: pd.DataFrame, last: int) -> int:
+    return int(episodes.loc[episodes["episode"] <= last, "goals_reached"].sum())
 
 
 def choose_stage(summary: pd.DataFrame) -> tuple[int, str]:
@@ -126,13 +133,14 @@ def screen_markdown(summary: pd.DataFrame, stage: int, why: str) -> str:
         "selection rule was fixed before the screen ran (issue 17; `repro/report/screen.py`). "
         "Exploratory: these runs are not part of any confirmatory test.",
         "",
-        "Training columns, from `episodes.csv` (mean over seeds): the goals reached in all 500 "
-        f"training episodes, and the mean episode length from episode {EPSILON_FLOOR_EPISODE} "
-        "on. A goal stays after a collision or a time-out (the ROBOTIS rule), so a run that "
-        "cannot reach its current goal meets the same goal in every following episode.",
+        "Training columns, from `episodes.csv` (mean over the same seeds): the goals reached in "
+        f"training episodes 1-{CHECKPOINT}, and the mean episode length from episode "
+        f"{EPSILON_FLOOR_EPISODE} on. A goal stays after a collision or a time-out (the ROBOTIS "
+        "rule), so a run that cannot reach its current goal meets the same goal in every "
+        "following episode.",
         "",
         "| stage | method | seeds | success at 500 | heading rule (sweep) "
-        "| training goals, episodes 1-500 | training episode length, s |",
+        f"| training goals, episodes 1-{CHECKPOINT} | training episode length, s |",
         "|---:|---|---:|---:|---:|---:|---:|",
     ]
     for r in summary.itertuples():
@@ -143,8 +151,8 @@ def screen_markdown(summary: pd.DataFrame, stage: int, why: str) -> str:
         )
         lines.append(
             f"| {r.stage} | {method_label(r.method)} | {r.seeds} | "
-            f"{100 * r.success_rate:.0f}% | {rule} | {_f(r.training_goals, '.1f')} "
-            f"| {_f(r.late_episode_length_s, '.1f')} |"
+            f"{100 * r.success_rate:.0f}% | {rule} | {fmt_value(r.training_goals, '.1f')} "
+            f"| {fmt_value(r.late_episode_length_s, '.1f')} |"
         )
     lines += ["", f"**Chosen: stage {stage}** ({why}).", ""]
     return "\n".join(lines)

@@ -27,10 +27,10 @@ from repro.report import stats
 from repro.report.data import Dataset, load
 from repro.report.tables import (
     SEED_SUMMARY_COLUMNS,
-    _ci,
-    _f,
-    _pct,
     csv_text,
+    fmt_ci,
+    fmt_pct,
+    fmt_value,
     per_seed_eval,
     seed_summary,
 )
@@ -172,14 +172,16 @@ def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
     ]
     for r in table.itertuples(index=False):
         # The same cell formats as Table IV.
-        sr = _pct(r.success_rate) + _ci(
+        sr = fmt_pct(r.success_rate) + fmt_ci(
             100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
         )
-        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
+        tt = fmt_value(r.time_to_goal_s, ".2f") + fmt_ci(
+            r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f"
+        )
         lines.append(
             f"| {r.action_skip} | {r.seconds_held:.1f} | {r.seeds} | {sr} | {tt} | "
-            f"{_f(r.time_vs_skip1_t, '.3g')} | {_f(r.time_vs_skip1_p_holm, '.3g')} | "
-            f"{_f(r.time_vs_skip1_cohens_d, '.3g')} | {r.source} |"
+            f"{fmt_value(r.time_vs_skip1_t, '.3g')} | {fmt_value(r.time_vs_skip1_p_holm, '.3g')} | "
+            f"{fmt_value(r.time_vs_skip1_cohens_d, '.3g')} | {r.source} |"
         )
     lines += ["", "Per seed (success rate, time to goal in s):", ""]
     seeds = sorted(per_seed["seed"].unique())
@@ -188,7 +190,7 @@ def sweep_markdown(table: pd.DataFrame, per_seed: pd.DataFrame) -> str:
     for skip, sel in per_seed.groupby("action_skip", sort=True):
         by_seed = {int(r.seed): r for r in sel.itertuples(index=False)}
         cells = [
-            f"{100 * by_seed[s].success_rate:.0f}%, {_f(by_seed[s].time_to_goal_s, '.2f')}"
+            f"{100 * by_seed[s].success_rate:.0f}%, {fmt_value(by_seed[s].time_to_goal_s, '.2f')}"
             if s in by_seed
             else "–"
             for s in seeds

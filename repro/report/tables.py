@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from repro.report import stats
-from repro.report.data import Dataset, _recorded_config
+from repro.report.data import Dataset
 from repro.schema import ABLATION_METHODS, PAPER_METHODS, method_label, method_sort_key
 
 # Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
@@ -159,21 +159,15 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
     return frame
 
 
-def task_stages(ds: Dataset) -> set[int]:
-    """The arena stages the runs of ``ds`` trained on (each run's ``config.json``)."""
-    configs = (_recorded_config(run.path) for run in ds.runs.values())
-    return {int(c.get("task", {}).get("stage", 1)) for c in configs if c is not None}
-
-
-def _f(x: float, fmt: str, unit: str = "") -> str:
+def fmt_value(x: float, fmt: str, unit: str = "") -> str:
     return "–" if x is None or not np.isfinite(x) else format(x, fmt) + unit
 
 
-def _pct(x: float) -> str:
-    return _f(100 * x, ".1f", unit="%")
+def fmt_pct(x: float) -> str:
+    return fmt_value(100 * x, ".1f", unit="%")
 
 
-def _ci(lo: float, hi: float, fmt: str) -> str:
+def fmt_ci(lo: float, hi: float, fmt: str) -> str:
     return "" if not (np.isfinite(lo) and np.isfinite(hi)) else f" [{lo:{fmt}}, {hi:{fmt}}]"
 
 
@@ -190,14 +184,16 @@ def _table_iv_rows(table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int)
         elif timed < r.seeds:
             notes.append(f"time to goal over {timed} of {r.seeds} seeds (others: no success)")
         note = "; ".join(notes)
-        sr = _pct(r.success_rate) + _ci(
+        sr = fmt_pct(r.success_rate) + fmt_ci(
             100 * r.success_rate_ci_low, 100 * r.success_rate_ci_high, ".1f"
         )
-        tt = _f(r.time_to_goal_s, ".2f") + _ci(r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f")
-        psr = _f(100 * r.paper_success_rate, ".0f", unit="%")
+        tt = fmt_value(r.time_to_goal_s, ".2f") + fmt_ci(
+            r.time_to_goal_ci_low, r.time_to_goal_ci_high, ".2f"
+        )
+        psr = fmt_value(100 * r.paper_success_rate, ".0f", unit="%")
         out.append(
             f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
-            f"| {_f(r.paper_time_to_goal_s, '.1f')} | {note} |"
+            f"| {fmt_value(r.paper_time_to_goal_s, '.1f')} | {note} |"
         )
     return out
 
@@ -227,10 +223,10 @@ def table_iv_markdown(
         "reported).",
         "",
     ]
-    if task_stages(ds) - {1}:
+    if obstacle_stages := sorted(ds.stages - {1}):
         out += [
             "The paper's numbers are from its testbed, walls only (stage 1). These runs trained "
-            f"on stage {', '.join(map(str, sorted(task_stages(ds) - {1})))}, with obstacles: "
+            f"on stage {', '.join(map(str, obstacle_stages))}, with obstacles: "
             "another task, so the paper's columns are context here, not a target.",
             "",
         ]
@@ -266,9 +262,9 @@ def table_iv_markdown(
         ]
         for r in references.itertuples(index=False):
             out.append(
-                f"| {method_label(r.method)} | {_pct(r.success_rate)} "
-                f"| {_f(r.time_to_goal_s, '.2f')} | {_pct(r.collision_rate)} "
-                f"| {_pct(r.timeout_rate)} |"
+                f"| {method_label(r.method)} | {fmt_pct(r.success_rate)} "
+                f"| {fmt_value(r.time_to_goal_s, '.2f')} | {fmt_pct(r.collision_rate)} "
+                f"| {fmt_pct(r.timeout_rate)} |"
             )
 
     last = max(ds.checkpoints) if ds.checkpoints else None
@@ -289,10 +285,11 @@ def table_iv_markdown(
         ]
         for r in pw.itertuples(index=False):
             out.append(
-                f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {_pct(r.mean_a)} | {_pct(r.mean_b)} "
-                f"| {_f(100 * (r.mean_b - r.mean_a), '+.1f', unit=' pp')} | {_f(r.t, '.2f')} "
-                f"| {_f(r.p, '.3g')} | {_f(r.p_holm, '.3g')} | {_f(r.cohens_d, '.2f')} "
-                f"| {_f(r.prob_improvement, '.2f')} | {_f(r.detectable_d, '.2f')} |"
+                f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {fmt_pct(r.mean_a)} | {fmt_pct(r.mean_b)} "
+                f"| {fmt_value(100 * (r.mean_b - r.mean_a), '+.1f', unit=' pp')} "
+                f"| {fmt_value(r.t, '.2f')} | {fmt_value(r.p, '.3g')} "
+                f"| {fmt_value(r.p_holm, '.3g')} | {fmt_value(r.cohens_d, '.2f')} "
+                f"| {fmt_value(r.prob_improvement, '.2f')} | {fmt_value(r.detectable_d, '.2f')} |"
             )
         n = int(pw[["n_a", "n_b"]].min(axis=1).min()) if len(pw) else 0
         refs = (
@@ -317,7 +314,7 @@ def table_iv_markdown(
         for ckpt in ds.checkpoints:
             sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
             by_seed = dict(zip(sel["seed"], sel["success_rate"], strict=True))
-            cells = [_f(100 * by_seed.get(s, np.nan), ".0f", unit="%") for s in seeds]
+            cells = [fmt_value(100 * by_seed.get(s, np.nan), ".0f", unit="%") for s in seeds]
             out.append(f"| {method} | {ckpt} | " + " | ".join(cells) + " |")
 
     if warnings:
