@@ -104,7 +104,10 @@ SWEEP_SKIPS    ?= 2 5
 SWEEP_EPISODES ?= 1000
 skip-sweep: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
-	stage=$(CHOSEN_STAGE); test -n "$$stage" || exit 2; for k in $(SWEEP_SKIPS); do \
+	stage=$(CHOSEN_STAGE); test -n "$$stage" || exit 2; \
+	grid=$(DATA)/ros_gazebo_stage$$stage; test -d $$grid/runs || { echo "no $$grid/runs:" \
+	  "the sweep is compared with that grid's skip 1 and 10: run make obstacles first" >&2; exit 2; }; \
+	for k in $(SWEEP_SKIPS); do \
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
 	    --num-seeds $(SEEDS) --checkpoints $(SWEEP_EPISODES) --eval-episodes $(EVAL_EPISODES) \
