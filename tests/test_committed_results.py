@@ -107,6 +107,35 @@ def test_every_committed_manifest_carries_this_codes_version():
     assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
 
 
+def _show(name: str) -> bytes:
+    return subprocess.run(
+        ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
+
+
+@pytest.mark.skipif(not _ls("data/conditions/*/eval_*.json"), reason="no committed sweep")
+def test_every_committed_sweep_evaluation_is_of_a_committed_checkpoint():
+    # A conditions evaluation names its run by (source, method, seed, checkpoint) and records
+    # the checkpoint's hash: once a grid is retrained, its old evaluations must leave with it
+    # (or be recomputed), or the sweep's tables would describe runs no longer in data/.
+    import hashlib
+    import json
+
+    names = [n for n in _ls("data/conditions/*/eval_*.json") if "/baselines/" not in n]
+    committed = set(_ls("data/*checkpoint_*.pt"))
+    stale = []
+    for name in names:
+        spec = json.loads(_show(name))
+        regime = "" if spec["source"] == "runs" else f"{spec['source']}/"
+        ckpt = f"data/{regime}runs/{spec['method']}/seed{spec['seed']}/"
+        ckpt += f"checkpoint_{spec['checkpoint']}.pt"
+        if ckpt not in committed:
+            stale.append(f"{name}: {ckpt} is not committed")
+        elif hashlib.sha256(_show(ckpt)).hexdigest() != spec["checkpoint_sha256"]:
+            stale.append(f"{name}: evaluated another {ckpt}")
+    assert not stale, f"{len(stale)} of {len(names)} sweep evaluations, e.g. {stale[0]}"
+
+
 CKPTS = (500, 1000, 3000)  # the main grid's checkpoints
 CURVE = DATA / "supplementary" / "dqn_checkpoints" / "runs" / "dqn"
 
