@@ -136,10 +136,27 @@ def _init_manager(parent: int) -> None:
     lifecycle.die_with_parent(parent, signal.SIGKILL)
 
 
+def fresh_compiler_state(group_size: int) -> None:
+    """Reset dynamo before a group trains, with room for one compilation per batch size.
+
+    The fused step is compiled with static shapes (``dynamic=False``), once per number of
+    seeds in the batch, and a group's batch shrinks as its seeds finish. Dynamo counts
+    recompilations per process (8 by default) and ``fullgraph=True`` turns the 9th into a
+    hard failure, so a worker that trains a second MLP group, or one group of more than 8
+    seeds, failed near the end of training. Resetting only recompiles the same kernels (the
+    numerics, hence the results, are unchanged)."""
+    import torch._dynamo
+
+    torch._dynamo.reset()
+    config = torch._dynamo.config
+    config.recompile_limit = max(config.recompile_limit, group_size + 8)
+
+
 def _worker(job: Job, out: str, device: str, messages) -> None:
     import torch
 
     torch.set_num_threads(1)
+    fresh_compiler_state(len(job.seeds))
 
     def report(method, seed, episode):
         messages.put(("episode", method, seed, episode))
@@ -271,6 +288,7 @@ def _submitit_entry(job: Job, out: str, device: str) -> str:
     import torch
 
     torch.set_num_threads(1)
+    fresh_compiler_state(len(job.seeds))
     start = time.perf_counter()
     train(job.config, list(job.seeds), out, device=device, progress=False)
     return f"{job.name} finished in {time.perf_counter() - start:.0f} s"

@@ -60,3 +60,40 @@ def test_grid_results_equal_single_runs(tmp_path):
 def test_unknown_executor():
     with pytest.raises(ValueError, match="executor"):
         run_grid(configs(episodes=2, checkpoints=(2,)), [0], "/tmp/unused-grid", executor="k8s")
+
+
+def test_a_worker_trains_groups_past_dynamos_recompile_limit(tmp_path, monkeypatch):
+    # The fused step compiles with static shapes (fullgraph=True, dynamic=False), once per
+    # batch size, and a group's batch shrinks as its seeds finish. Two MLP groups of 5 in one
+    # worker (10 compilations), or one group of 12, passed dynamo's limit of 8 and failed at
+    # the end of training (issue 17's ideal grid, dqn_stack and dqn_skip).
+    import queue
+
+    import torch
+    import torch._dynamo
+
+    from repro import grid
+
+    config = torch._dynamo.config
+    monkeypatch.setattr(config, "recompile_limit", config.recompile_limit)  # restored after
+    torch._dynamo.reset()
+    step = torch.compile(lambda x: x + 1, backend="eager", fullgraph=True, dynamic=False)
+
+    def train_like_lockstep(config, seeds, out, **kwargs):
+        width = config.agent.history * 26  # the MLP's input: the stacked window
+        for batch in range(len(seeds), 0, -1):
+            step(torch.zeros(batch, width))
+
+    monkeypatch.setattr(grid, "train", train_like_lockstep)
+    # Without a fresh compiler state per group, the second group fails:
+    first, stack = make_run_config("dqn"), make_run_config("dqn_stack")
+    train_like_lockstep(first, range(5), tmp_path)
+    with pytest.raises(torch._dynamo.exc.FailOnRecompileLimitHit):
+        train_like_lockstep(stack, range(5), tmp_path)
+    # The worker resets it: any number of groups, and groups larger than the default limit.
+    for job in (
+        Job(first, tuple(range(5))),
+        Job(stack, tuple(range(5))),
+        Job(first, tuple(range(12))),
+    ):
+        grid._worker(job, str(tmp_path), "cpu", queue.Queue())
