@@ -78,13 +78,9 @@ def test_all_committed_runs_are_finished_and_share_one_code_version():
     assert len(versions) == 1, versions
 
 
-# Issue 17 reruns every grid under one code version. Until a grid of the first reproduction
-# is replaced (or leaves data/), its runs must still carry that reproduction's version, and
-# every other committed run the version of the code as it is now: a change of the training
-# path (repro.runs.TRAINING_PATH) fails here until every grid is rerun. Empty this once the
-# last first-reproduction grid is gone.
-FIRST_REPRODUCTION = "cb03921e3fe6ff7f"
-AWAITING_RERUN = ("data/runs/", "data/supplementary/")
+# Issue 17 reruns every grid under one code version: every committed run must carry the
+# version of the code as it is now, so a change of the training path
+# (repro.runs.TRAINING_PATH) fails here until every grid is rerun.
 
 
 @pytest.mark.skipif(not _ls("data/*manifest.json"), reason="no committed runs")
@@ -101,9 +97,8 @@ def test_every_committed_manifest_carries_this_codes_version():
             ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, text=True, check=True
         ).stdout
         version = json.loads(text)["versions"]["repro_code"]
-        if version != (FIRST_REPRODUCTION if name.startswith(AWAITING_RERUN) else CODE_VERSION):
+        if version != CODE_VERSION:
             wrong.append(f"{name}: {version}")
-    assert any(not n.startswith(AWAITING_RERUN) for n in names)  # the check has a subject
     assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
 
 
