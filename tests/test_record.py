@@ -49,8 +49,10 @@ def test_a_checkpoint_case_as_gif_matches_the_recorded_evaluation(tmp_path, caps
     # The path is drawn: blue pixels appear as the robot moves.
     blue = [((f[..., 2] > 200) & (f[..., 0] < 80)).sum() for f in frames[:: len(frames) // 4]]
     assert blue[0] < blue[-1]
-    assert "success after 44 steps" in capsys.readouterr().out
-    assert recorded["steps"] == 44
+    # The printed outcome is the recorded evaluation's (read from the committed CSV, which
+    # a retrained grid changes: 44 steps in the first reproduction, 45 in the second).
+    assert recorded["success"] == 1
+    assert f"success after {int(recorded['steps'])} steps" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
