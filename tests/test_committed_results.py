@@ -83,6 +83,13 @@ def test_all_committed_runs_are_finished_and_share_one_code_version():
 # (repro.runs.TRAINING_PATH) fails here until every grid is rerun.
 
 
+def _show(name: str) -> bytes:
+    """A file as committed (HEAD), whatever a grid in progress does to this checkout."""
+    return subprocess.run(
+        ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
+
+
 @pytest.mark.skipif(not _ls("data/*manifest.json"), reason="no committed runs")
 def test_every_committed_manifest_carries_this_codes_version():
     import json
@@ -92,20 +99,10 @@ def test_every_committed_manifest_carries_this_codes_version():
     names = _ls("data/*manifest.json")  # git's pathspec * spans directories
     wrong = []
     for name in names:
-        # as committed (HEAD), whatever a grid in progress does to this checkout
-        text = subprocess.run(
-            ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, text=True, check=True
-        ).stdout
-        version = json.loads(text)["versions"]["repro_code"]
+        version = json.loads(_show(name))["versions"]["repro_code"]
         if version != CODE_VERSION:
             wrong.append(f"{name}: {version}")
     assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
-
-
-def _show(name: str) -> bytes:
-    return subprocess.run(
-        ["git", "show", f"HEAD:{name}"], cwd=ROOT, capture_output=True, check=True
-    ).stdout
 
 
 @pytest.mark.skipif(not _ls("data/conditions/*/eval_*.json"), reason="no committed sweep")
@@ -116,14 +113,17 @@ def test_every_committed_sweep_evaluation_is_of_a_committed_checkpoint():
     import hashlib
     import json
 
+    from repro.runs import run_dir
+
     names = [n for n in _ls("data/conditions/*/eval_*.json") if "/baselines/" not in n]
+    if not names:  # the heading rule's alone: nothing to check, so do not pass
+        pytest.skip("no committed sweep evaluation of a trained run")
     committed = set(_ls("data/*checkpoint_*.pt"))
     stale = []
     for name in names:
         spec = json.loads(_show(name))
-        regime = "" if spec["source"] == "runs" else f"{spec['source']}/"
-        ckpt = f"data/{regime}runs/{spec['method']}/seed{spec['seed']}/"
-        ckpt += f"checkpoint_{spec['checkpoint']}.pt"
+        runs = "data/runs" if spec["source"] == "runs" else f"data/{spec['source']}/runs"
+        ckpt = f"{run_dir(runs, spec['method'], spec['seed'])}/checkpoint_{spec['checkpoint']}.pt"
         if ckpt not in committed:
             stale.append(f"{name}: {ckpt} is not committed")
         elif hashlib.sha256(_show(ckpt)).hexdigest() != spec["checkpoint_sha256"]:
