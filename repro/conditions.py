@@ -1,9 +1,13 @@
 """The conditions sweep: every trained run and the heading rule, evaluated (no training) under
 a fixed list of task conditions, decided before any result in the ROS-Gazebo profile was seen.
 
-A condition is a change of the evaluation task (``TaskConfig`` fields) and, optionally, random
-start poses; the cases (goals from the evaluation seed), the policy rule and the numbers are
-the Table IV protocol's (``repro.evaluate``). Each (policy, condition) evaluation is cached in
+A condition is an evaluation task and, optionally, random start poses. It names its stage and
+control loop absolutely: a field it leaves out takes the ideal task's default (stage 1,
+profile ``ideal``), not the training task's, so ``ideal`` is the same task for a run trained
+on stage 3 of the ROS-Gazebo loop as for one trained in the ideal task (``evaluation_task``).
+Only the other ``TaskConfig`` fields (rewards, LiDAR noise, time limit) come from the run.
+The cases (goals from the evaluation seed), the policy rule and the numbers are the Table IV
+protocol's (``repro.evaluate``). Each (policy, condition) evaluation is cached in
 
     <data>/conditions/<condition>/<source>/<method>/seed<k>/eval_<checkpoint>.csv  (+ .json)
 
@@ -30,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from repro import artifacts, lifecycle
+from repro.config import EVAL_SEED, TaskConfig
+from repro.schema import ENV_PROFILE_OPTIONS
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
 HEADING_RULES = {"heading_rule": 1, "heading_rule_skip10": 10}
@@ -96,6 +102,17 @@ def conditions() -> list[Condition]:
     return out
 
 
+# The TaskConfig fields that define a training regime (stage and control loop). A condition
+# sets them from the ideal task's defaults and its own fields, never from the trained run.
+REGIME_DEFAULTS = {"stage": 1, "profile": "ideal", **{k: None for k in ENV_PROFILE_OPTIONS}}
+
+
+def evaluation_task(condition: Condition, base: TaskConfig) -> TaskConfig:
+    """The task ``condition`` evaluates in: the regime fields from the condition alone
+    (defaults: stage 1, the ideal task), every other field from ``base`` (the run's task)."""
+    return dataclasses.replace(base, **{**REGIME_DEFAULTS, **condition.task})
+
+
 @dataclass(frozen=True)
 class Item:
     """One (policy, condition) evaluation."""
@@ -119,11 +136,23 @@ class Item:
         )
 
 
+def _base(item: Item) -> tuple[TaskConfig, int]:
+    """The policy's own task and evaluation seed (the heading rule's: the defaults)."""
+    if item.run is None:
+        return TaskConfig(), EVAL_SEED
+    from repro.artifacts import read_manifest
+    from repro.config import run_config_from_dict
+
+    config = run_config_from_dict(read_manifest(Path(item.run))["config"])
+    return config.task, config.eval_seed
+
+
 def _spec(item: Item, eval_episodes: int) -> dict:
     from repro.runs import EVALUATION_PATH, code_version
 
     spec = {
         "condition": dataclasses.asdict(item.condition),
+        "task": dataclasses.asdict(evaluation_task(item.condition, _base(item)[0])),
         "source": item.source,
         "method": item.method,
         "seed": item.seed,
@@ -142,9 +171,20 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
     if not (csv.exists() and meta.exists()):
         return False
     try:
-        return json.loads(meta.read_text()) == _spec(item, eval_episodes)
+        stored = json.loads(meta.read_text())
     except (OSError, ValueError):
         return False
+    spec = _spec(item, eval_episodes)
+    if "task" not in stored:
+        # Written before the spec recorded its task (code before this fix), when a condition
+        # replaced only its own fields in the run's training task. Such a file is current
+        # only where that gave the same task (ideal-task runs, the heading rule, conditions
+        # that name stage and profile); the others are recomputed.
+        legacy = dataclasses.replace(_base(item)[0], **item.condition.task)
+        return legacy == evaluation_task(item.condition, _base(item)[0]) and stored == {
+            k: v for k, v in spec.items() if k != "task"
+        }
+    return stored == spec
 
 
 NOT_RUN_SOURCES = ("runs", "conditions", "supplementary", "screen")
@@ -188,15 +228,14 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
     torch.set_num_threads(1)
     from repro import load_policy
     from repro.agents.policy import HeadingRule
-    from repro.config import EVAL_SEED, TaskConfig
     from repro.evaluate import evaluate, make_cases, make_starts
 
     if item.run is None:
-        policy, base, seed = HeadingRule(HEADING_RULES[item.method]), TaskConfig(), EVAL_SEED
+        policy = HeadingRule(HEADING_RULES[item.method])
     else:
         policy = load_policy(item.run, item.checkpoint)
-        base, seed = policy.config.task, policy.config.eval_seed
-    task = dataclasses.replace(base, **item.condition.task)
+    base, seed = _base(item)
+    task = evaluation_task(item.condition, base)
     cases = make_cases(task, eval_episodes, seed)
     starts = make_starts(task, cases, seed) if item.condition.random_start else None
     results, _paths = evaluate(policy, task, cases, seed, starts=starts)
