@@ -155,27 +155,34 @@ def test_retraining_with_other_checkpoints_reproduces_the_committed_runs():
     not _committed(DATA / "conditions" / "conditions.json"), reason="no committed sweep yet"
 )
 def test_a_committed_conditions_evaluation_is_what_the_current_code_computes(tmp_path):
-    # The sweep's cache is keyed on the evaluation code's hash; this recomputes committed
-    # files with the code as it is: the heading rule under high latency (where skip 10 fails)
-    # and a trained run under the ROS-Gazebo profile, on the first 20 of the 100 cases.
+    # The sweep's cache is keyed on the evaluation code's hash and the evaluation task; this
+    # recomputes committed files with the code as it is, on the first 20 of the 100 cases:
+    # the heading rule under high latency (where skip 10 fails), an ideal-task run under the
+    # ROS-Gazebo profile, and a run trained on stage 3 under `ideal` (stage 1: a condition
+    # names its stage, it does not inherit the run's).
     import json
 
     import pandas as pd
 
     from repro import conditions as C
+    from repro.runs import run_dir
 
     for cond, source, method, seed, ckpt in (
         ("ros_gazebo_C0.3", "baselines", "heading_rule_skip10", 0, 0),
         ("ros_gazebo", "runs", "dqn_gru_skip", 0, 3000),
+        ("ideal", "ros_gazebo_stage3", "dqn_gru", 0, 3000),
     ):
         condition = next(c for c in C.conditions() if c.name == cond)
-        run = None if source == "baselines" else str(DATA / "runs" / method / f"seed{seed}")
+        runs = DATA / "runs" if source == "runs" else DATA / source / "runs"
+        run = None if source == "baselines" else str(run_dir(runs, method, seed))
         item = C.Item(condition, source, method, seed, ckpt, run)
         committed = item.path(DATA)
         if source != "baselines" and not committed.exists():
             continue  # a retrained grid whose sweep has not been rerun yet (issue 17)
+        assert C._is_current(item, DATA, 100), "the committed sweep is stale for this code"
         spec = json.loads(committed.with_suffix(".json").read_text())
-        assert spec == C._spec(item, 100), "the committed sweep is stale for this code"
+        if source == "ros_gazebo_stage3":
+            assert (spec["task"]["stage"], spec["task"]["profile"]) == (1, "ideal")
         C.evaluate_item(item, str(tmp_path), 20)
         fresh = pd.read_csv(item.path(tmp_path))
         pd.testing.assert_frame_equal(fresh, pd.read_csv(committed).head(20))

@@ -69,6 +69,48 @@ def test_the_sweep_caches_each_evaluation_and_recomputes_only_what_changed(tiny_
     assert ideal_rule["success_rate"].item() == 1.0  # the rule solves the ideal task
 
 
+def test_a_condition_names_its_task_whatever_the_run_was_trained_on():
+    from repro.config import TaskConfig
+
+    by_name = {c.name: c for c in C.conditions()}
+    trained = TaskConfig(stage=3, profile="ros_gazebo", compute_latency=0.3, lidar_noise=0.02)
+    ideal = C.evaluation_task(by_name["ideal"], trained)
+    assert (ideal.stage, ideal.profile) == (1, "ideal")
+    assert ideal.profile_options() == TaskConfig().profile_options()
+    assert ideal.lidar_noise == 0.02  # not a regime field: the run's own value stays
+    slow = C.evaluation_task(by_name["ros_gazebo_C0.2"], trained)
+    assert (slow.stage, slow.profile_options()["compute_latency"]) == (1, 0.2)
+    loop = C.evaluation_task(by_name["ros_gazebo"], trained)
+    assert loop.profile_options()["compute_latency"] == 0.15  # the profile's, not the run's 0.3
+    assert C.evaluation_task(by_name["ros_gazebo_stage2"], trained).stage == 2
+
+
+def test_a_spec_written_before_the_task_was_recorded_is_current_only_if_its_task_is(tmp_path):
+    # Before the fix a condition replaced only its own fields in the run's training task;
+    # such a file stays current where that was the same task, and is recomputed elsewhere.
+    cfg = make_run_config("dqn", episodes=1, checkpoints=(1,), eval_episodes=1, snapshot_every=1)
+    train(cfg, [0], tmp_path / "runs", progress=False)
+    stage3 = make_run_config(
+        "dqn",
+        episodes=1,
+        checkpoints=(1,),
+        eval_episodes=1,
+        snapshot_every=1,
+        task={"stage": 3, "profile": "ros_gazebo"},
+    )
+    train(stage3, [0], tmp_path / "ros_gazebo_stage3" / "runs", progress=False)
+    only = ["ideal", "ros_gazebo_stage2"]
+    assert C.run_sweep(tmp_path, eval_episodes=2, jobs=1, progress=False, only=only) == 8
+    for meta in (tmp_path / "conditions").rglob("eval_*.json"):
+        spec = json.loads(meta.read_text())
+        meta.write_text(json.dumps({k: v for k, v in spec.items() if k != "task"}))
+    # only the stage-3 run under `ideal` had another task (stage 3 of the loop)
+    assert C.run_sweep(tmp_path, eval_episodes=2, jobs=1, progress=False, only=only) == 1
+    redone = tmp_path / "conditions/ideal/ros_gazebo_stage3/dqn/seed0/eval_1.json"
+    task = json.loads(redone.read_text())["task"]
+    assert (task["stage"], task["profile"]) == (1, "ideal")
+
+
 def test_unknown_condition_is_refused(tiny_data):
     with pytest.raises(ValueError, match="unknown condition"):
         C.plan(tiny_data, only=["nope"])
