@@ -140,10 +140,9 @@ def _base(item: Item) -> tuple[TaskConfig, int]:
     """The policy's own task and evaluation seed (the heading rule's: the defaults)."""
     if item.run is None:
         return TaskConfig(), EVAL_SEED
-    from repro.artifacts import read_manifest
     from repro.config import run_config_from_dict
 
-    config = run_config_from_dict(read_manifest(Path(item.run))["config"])
+    config = run_config_from_dict(artifacts.read_manifest(Path(item.run))["config"])
     return config.task, config.eval_seed
 
 
@@ -176,7 +175,7 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
         return False
     spec = _spec(item, eval_episodes)
     if "task" not in stored:
-        # Written before the spec recorded its task (code before this fix), when a condition
+        # Written before the spec recorded its task (before commit 0a97ffe), when a condition
         # replaced only its own fields in the run's training task. Such a file is current
         # only where that gave the same task (ideal-task runs, the heading rule, conditions
         # that name stage and profile); the others are recomputed.
