@@ -146,12 +146,13 @@ def _base(item: Item) -> tuple[TaskConfig, int]:
     return config.task, config.eval_seed
 
 
-def _spec(item: Item, eval_episodes: int) -> dict:
+def _spec(item: Item, eval_episodes: int, task: TaskConfig) -> dict:
+    """What an evaluation depends on; ``task`` is ``evaluation_task`` of the item."""
     from repro.runs import EVALUATION_PATH, code_version
 
     spec = {
         "condition": dataclasses.asdict(item.condition),
-        "task": dataclasses.asdict(evaluation_task(item.condition, _base(item)[0])),
+        "task": dataclasses.asdict(task),
         "source": item.source,
         "method": item.method,
         "seed": item.seed,
@@ -173,16 +174,16 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
         stored = json.loads(meta.read_text())
     except (OSError, ValueError):
         return False
-    spec = _spec(item, eval_episodes)
+    base = _base(item)[0]
+    task = evaluation_task(item.condition, base)
+    spec = _spec(item, eval_episodes, task)
     if "task" not in stored:
         # Written before the spec recorded its task (before commit 0a97ffe), when a condition
         # replaced only its own fields in the run's training task. Such a file is current
         # only where that gave the same task (ideal-task runs, the heading rule, conditions
         # that name stage and profile); the others are recomputed.
-        legacy = dataclasses.replace(_base(item)[0], **item.condition.task)
-        return legacy == evaluation_task(item.condition, _base(item)[0]) and stored == {
-            k: v for k, v in spec.items() if k != "task"
-        }
+        legacy = dataclasses.replace(base, **item.condition.task)
+        return legacy == task and stored == {k: v for k, v in spec.items() if k != "task"}
     return stored == spec
 
 
@@ -240,7 +241,7 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
     results, _paths = evaluate(policy, task, cases, seed, starts=starts)
     path = item.path(Path(data))
     artifacts.atomic_write_csv(path, results)
-    artifacts.atomic_write_json(path.with_suffix(".json"), _spec(item, eval_episodes))
+    artifacts.atomic_write_json(path.with_suffix(".json"), _spec(item, eval_episodes, task))
     return str(path)
 
 

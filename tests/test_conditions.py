@@ -88,16 +88,9 @@ def test_a_condition_names_its_task_whatever_the_run_was_trained_on():
 def test_a_spec_written_before_the_task_was_recorded_is_current_only_if_its_task_is(tmp_path):
     # Before the fix a condition replaced only its own fields in the run's training task;
     # such a file stays current where that was the same task, and is recomputed elsewhere.
-    cfg = make_run_config("dqn", episodes=1, checkpoints=(1,), eval_episodes=1, snapshot_every=1)
-    train(cfg, [0], tmp_path / "runs", progress=False)
-    stage3 = make_run_config(
-        "dqn",
-        episodes=1,
-        checkpoints=(1,),
-        eval_episodes=1,
-        snapshot_every=1,
-        task={"stage": 3, "profile": "ros_gazebo"},
-    )
+    tiny = dict(episodes=1, checkpoints=(1,), eval_episodes=1, snapshot_every=1)
+    train(make_run_config("dqn", **tiny), [0], tmp_path / "runs", progress=False)
+    stage3 = make_run_config("dqn", **tiny, task={"stage": 3, "profile": "ros_gazebo"})
     train(stage3, [0], tmp_path / "ros_gazebo_stage3" / "runs", progress=False)
     only = ["ideal", "ros_gazebo_stage2"]
     assert C.run_sweep(tmp_path, eval_episodes=2, jobs=1, progress=False, only=only) == 8
