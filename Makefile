@@ -1,6 +1,6 @@
 # One entry point for users and CI. Every target creates the venv when it is missing.
 PYTHON_SYS ?= python3
-# Extra pip options for creating the venv, e.g. PyTorch's CPU index (README, Quick start).
+# Extra pip options for creating the venv, e.g. PyTorch's CPU index (docs/usage.md).
 PIP_ARGS   ?=
 VENV       := .venv
 PY         := $(VENV)/bin/python
@@ -28,12 +28,13 @@ REGIME_PROFILES := $(or $(PROFILE),ros_gazebo ideal)
 regime_data    = $(DATA)$(if $(filter-out ideal,$(1)),/$(1)$(if $(filter-out 1,$(STAGE)),_stage$(STAGE)),$(if $(filter-out 1,$(STAGE)),/ideal_stage$(STAGE)))
 FIGURES       ?= figures
 TABLES        ?= paper_tables
-# The report quotes paper_tables/: refreshed only when the tables are the committed ones.
-REPORT        ?= $(if $(filter paper_tables,$(TABLES)),REPRODUCTION.md)
+# The report and the README quote paper_tables/ and figures/gifs/captions.md: refreshed only
+# when the outputs are the committed ones.
+REPORT        ?= $(if $(filter paper_tables,$(TABLES)),$(if $(filter figures,$(FIGURES)),REPRODUCTION.md README.md))
 
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce reproduce-all ablations screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -58,7 +59,7 @@ ABLATIONS ?= dqn_nodrop,dqn_stack,dqn_skip
 ablations: $(STAMP)
 	$(MAKE) reproduce METHODS=$(ABLATIONS) PROFILE=$(or $(PROFILE),ideal)
 
-# The second reproduction's obstacle stages (issue 17). The screen (exploratory): the paper's
+# The obstacle stages. The screen (exploratory): the paper's
 # methods in the ROS-Gazebo loop on stages 2 and 3, seeds 100-102, 500 episodes; make figures
 # writes paper_tables/screen.{md,json} with the stage its fixed rule chooses. make obstacles
 # then trains every method (paper + ablations) on that stage into data/ros_gazebo_stage<N>.
@@ -72,6 +73,22 @@ screen: $(STAMP)
 	done
 	$(MAKE) figures
 
+# Can we reach the paper's numbers? The paper's methods with the ROBOTIS example's learning
+# rule (--learner robotis) in the paper's loop on stage 1, and the heading rule in that task;
+# make figures writes paper_tables/robotis_screen.{md,json} with the verdicts of predictions
+# fixed before any run (repro/report/robotis.py).
+ROBOTIS_SCREEN_SEEDS ?= 200-202
+robotis-screen: $(STAMP)
+	$(PY) -m repro reproduce --methods $(METHODS) --seeds $(ROBOTIS_SCREEN_SEEDS) \
+	  --checkpoints 500,1000 --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo \
+	  --stage 1 --learner robotis --update $(UPDATE) --data $(DATA)/robotis_screen
+	for k in 1 10; do \
+	  $(PY) -m repro evaluate --policy heading_rule --skip $$k --profile ros_gazebo \
+	    --learner robotis --episodes $(EVAL_EPISODES) \
+	    --out $(DATA)/robotis_screen/baselines/heading_rule_skip$$k.csv || exit 1; \
+	done
+	$(MAKE) figures
+
 # The stage the committed screen chose (a shell command substitution, for recipes).
 CHOSEN_STAGE = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 obstacles: $(STAMP)
@@ -79,10 +96,10 @@ obstacles: $(STAMP)
 	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
 	  STAGE=$(CHOSEN_STAGE)
 
-# Every grid of the second reproduction (issue 17), in its order, then the conditions sweep
+# Every grid of the report, in its order, then the conditions sweep
 # and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
 # the chosen obstacle stage (6 methods), the conditions sweep. Resumable: rerun until done.
-# About 15-17 h on 2 cores of the project machine (README, Speed: the measured grid times).
+# About 16 h on 2 cores (docs/speed.md: the measured grid times).
 reproduce-all: $(STAMP)
 	$(MAKE) reproduce
 	$(MAKE) ablations
@@ -97,7 +114,7 @@ conditions: $(STAMP)
 	$(MAKE) figures
 
 # Supplementary (not in the paper): the GRU-DQN with other skip lengths (configs/), trained
-# for 1000 episodes in the confirmatory obstacle regime (issue 17: the stage paper_tables/
+# for 1000 episodes in the confirmatory obstacle regime (the stage paper_tables/
 # screen.json chose, in the ROS-Gazebo loop), compared at 1000 with
 # that grid's skip 1 and 10 (repro/report/sweep.py). Resumable like reproduce.
 SWEEP_SKIPS    ?= 2 5
@@ -129,7 +146,7 @@ checkpoint-curve: $(STAMP)
 
 figures: $(STAMP)
 	$(PY) -m repro figures --data $(DATA) --figures $(FIGURES) --tables $(TABLES) \
-	  $(if $(REPORT),--report $(REPORT))
+	  $(foreach r,$(REPORT),--report $(r))
 
 # The README's test command: unit tests, then the reduced end-to-end pipeline.
 test: $(STAMP)
@@ -153,7 +170,9 @@ clean-venv:
 	rm -rf $(VENV)
 
 # README's animations: evaluation case 0 of each paper method after 3000 episodes (seed 0),
-# from the committed checkpoints, as GIFs under figures/gifs/.
+# from the committed checkpoints, as GIFs under figures/gifs/ (repro/report/gifs.py names
+# them). Their captions, figures/gifs/captions.md, are written by make figures from the same
+# evaluation rows; tests/test_committed_results.py checks each GIF against data/.
 .PHONY: gifs
 GIF_METHODS ?= dqn dqn_gru dqn_gru_skip
 gifs: $(STAMP)

@@ -9,12 +9,30 @@ Use a trained agent::
     import repro
     policy = repro.load_policy("data/runs/dqn_gru/seed0", checkpoint=3000)
     action = policy.reset(first_observation)   # then: action = policy(observation)
+
+``import repro`` registers the Gymnasium ids ``repro/NavStage1-v0`` .. ``repro/NavStage3-v0``
+(``GYM_IDS``; the env module loads only when one is made).
 """
 
 from __future__ import annotations
 
 __version__ = "0.1.0"
-__all__ = ["load_policy"]
+__all__ = ["GYM_IDS", "load_policy"]
+
+GYM_IDS = {stage: f"repro/NavStage{stage}-v0" for stage in (1, 2, 3)}
+"""Gymnasium ids: ``gymnasium.make(repro.GYM_IDS[1], profile="ros_gazebo")``."""
+
+
+def _register_gym_ids() -> None:
+    # By entry-point string, so that registering imports neither MuJoCo nor torch.
+    import gymnasium
+
+    for stage, gym_id in GYM_IDS.items():
+        if gym_id not in gymnasium.registry:  # importlib.reload must not warn
+            gymnasium.register(id=gym_id, entry_point="repro.env:make_gym", kwargs={"stage": stage})
+
+
+_register_gym_ids()
 
 
 def load_policy(run_dir, checkpoint: int, device: str = "cpu"):
@@ -25,15 +43,21 @@ def load_policy(run_dir, checkpoint: int, device: str = "cpu"):
     (``repro evaluate``); see
     ``repro.agents.policy`` for ``reset``, ``__call__``, ``predict`` and ``q_values``.
     """
+    import numbers
     from pathlib import Path
 
-    from repro.agents.policy import GreedyPolicy
-    from repro.runs import load_run_checkpoint
+    import torch
 
-    path = Path(run_dir) / f"checkpoint_{checkpoint}.pt"
-    if not path.exists():
-        available = sorted(p.name for p in Path(run_dir).glob("checkpoint_*.pt"))
-        raise FileNotFoundError(f"no {path}; available: {', '.join(available) or 'none'}")
+    from repro.agents.policy import GreedyPolicy
+    from repro.runs import load_run_checkpoint, missing_checkpoint
+
+    if not isinstance(checkpoint, numbers.Integral) or isinstance(checkpoint, bool):
+        raise TypeError(f"checkpoint must be an int (episodes), got {checkpoint!r}")
+    checkpoint = int(checkpoint)
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(f"device {device!r}: no CUDA GPU is available on this machine")
+    if not (Path(run_dir) / f"checkpoint_{checkpoint}.pt").exists():
+        raise FileNotFoundError(missing_checkpoint(run_dir, checkpoint))
     config, net, _meta = load_run_checkpoint(run_dir, checkpoint, device=device)
     policy = GreedyPolicy(net.eval(), config.agent.history, config.agent.action_skip)
     policy.config = config

@@ -12,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from repro.config import METHODS, ConfigError, RunConfig, field_docs, make_run_config
-from repro.schema import ABLATION_METHODS, PAPER_METHODS
+from repro.config import LEARNERS, METHODS, ConfigError, RunConfig, field_docs, make_run_config
+from repro.schema import ABLATION_METHODS, PAPER_METHODS, REFERENCE_POLICIES
 
 DESCRIPTION = (
     "Train, evaluate and watch DQN, DQN+GRU and DQN+GRU+skip agents for LiDAR navigation, "
@@ -82,6 +82,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def case_count(text: str) -> int:
+    """A number of evaluation cases: a positive integer up to config.MAX_EVAL_EPISODES."""
+    from repro.config import check_eval_episodes
+
+    value = positive_int(text)
+    try:
+        check_eval_episodes(value, "the number of cases")
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return value
+
+
 def parse_methods(text: str) -> list[str]:
     methods = [m.strip() for m in text.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
@@ -108,14 +120,23 @@ def existing_file(text: str) -> Path:
     return path
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config file is a few hundred bytes; /dev/zero is endless
+
+
 def read_config_file(path: str | None) -> dict:
     """The JSON object of run-config overrides in ``path`` ({} without a file)."""
     if not path:
         return {}
     try:
-        options = json.loads(Path(path).read_text())
+        with open(path, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+        if len(data) > MAX_CONFIG_BYTES:
+            raise ValueError(f"more than {MAX_CONFIG_BYTES} bytes, not a config")
+        options = json.loads(data.decode("utf-8"))
     except (OSError, ValueError) as e:
         raise UsageError(f"cannot read config file {path!r}: {e}") from None
+    except RecursionError:
+        raise UsageError(f"cannot read config file {path!r}: nested too deeply") from None
     if not isinstance(options, dict):
         raise UsageError(f"config file {path!r} must hold a JSON object")
     return options
@@ -140,6 +161,8 @@ def _run_options(args) -> dict:
     valid = isinstance(cps, (list, tuple)) and cps and all(type(c) is int for c in cps)
     if "episodes" not in options and valid:  # else RunConfig names the bad checkpoints
         options["episodes"] = max(cps)
+    if getattr(args, "learner", None) is not None:
+        options["learner"] = args.learner
     for name in ("profile", "stage"):  # task options with a flag of their own
         value = getattr(args, name, None)
         if value is not None:
@@ -177,6 +200,12 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--stage", type=int, help="the task's stage: 1 walls (default), 2, 3 obstacles")
     p.add_argument("--profile", help="the task profile: ideal (default) or ros_gazebo")
+    p.add_argument(
+        "--learner",
+        choices=list(LEARNERS),
+        help="the learning rule: paper (default: Algorithm 1) or robotis (the ROBOTIS "
+        "example's training rule, repro.config.LEARNERS; a --config file's fields override it)",
+    )
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument(
         "--update",
@@ -188,9 +217,27 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force-restart",
         action="store_true",
-        help="a run on disk of another config or code version is moved aside "
+        help="a run on disk of another config or numerics version is moved aside "
         "(to seed<k>.old-<timestamp>, never deleted) and trained again",
     )
+
+
+def check_environment() -> None:
+    """The environment variables this package reads, checked before any work: a bad value
+    would otherwise fail deep inside an import or a worker, with a traceback."""
+    import os
+
+    update = os.environ.get("REPRO_UPDATE")
+    if update is not None:
+        from repro.agents.update import BACKENDS
+
+        if update not in BACKENDS:
+            raise UsageError(f"REPRO_UPDATE={update!r}: expected one of {', '.join(BACKENDS)}")
+    if "MUJOCO_GL" in os.environ:
+        try:
+            import mujoco  # noqa: F401  (checks MUJOCO_GL at import)
+        except RuntimeError as e:
+            raise UsageError(f"MUJOCO_GL={os.environ['MUJOCO_GL']!r}: {e}") from None
 
 
 def check_device(name: str) -> str:
@@ -232,9 +279,11 @@ def build_parser() -> argparse.ArgumentParser:
     who.add_argument("--run", type=existing_dir, help="a run directory")
     who.add_argument(
         "--policy",
-        choices=["heading_rule"],
+        choices=list(REFERENCE_POLICIES),
         help="a reference policy that is not learned, instead of --run: heading_rule = "
-        "clip(2 - round(phi / (pi/8)), 0, 4) from the heading error phi",
+        "clip(2 - round(phi / (pi/8)), 0, 4) from the heading error phi; clearance_rule = "
+        "the heading rule unless a beam shows an obstacle in the path, then a hard turn to "
+        "the freer side",
     )
     p.add_argument("--checkpoint", type=positive_int, help="with --run: episodes of the checkpoint")
     p.add_argument("--skip", type=positive_int, default=1, help="with --policy: action skip")
@@ -242,7 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", help="with --policy: the task profile (default ideal)")
     p.add_argument("--config", help="with --policy: JSON file whose 'task' object sets the task")
     p.add_argument(
-        "--episodes", type=positive_int, default=100, help="evaluation cases (default 100)"
+        "--learner",
+        choices=list(LEARNERS),
+        help="with --policy: the task fields of a learning rule (robotis: -200 collisions, "
+        "501 decisions), under the --config file's",
+    )
+    p.add_argument(
+        "--episodes", type=case_count, default=100, help="evaluation cases (default 100)"
     )
     p.add_argument(
         "--out",
@@ -294,7 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--report",
         type=existing_file,
-        help="a markdown report whose GENERATED blocks quote the tables (e.g. REPRODUCTION.md)",
+        action="append",
+        help="a markdown file whose GENERATED blocks quote generated files (e.g. README.md); "
+        "repeat for several",
     )
 
     p = sub.add_parser(
@@ -303,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluated under the fixed list of task conditions (cached; no training)",
     )
     p.add_argument("--data", type=existing_dir, default="data", help="data directory")
-    p.add_argument("--eval-episodes", type=positive_int, default=100, help="cases per evaluation")
+    p.add_argument("--eval-episodes", type=case_count, default=100, help="cases per evaluation")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -311,6 +368,23 @@ def build_parser() -> argparse.ArgumentParser:
         "status", help="where the grids under a data directory stand (safe beside a running grid)"
     )
     p.add_argument("--data", type=existing_dir, default="data", help="data directory")
+
+    p = sub.add_parser(
+        "export", help="a run's checkpoint as an ONNX model for a robot (needs onnx, onnxruntime)"
+    )
+    p.add_argument("--run", type=existing_dir, required=True, help="a run directory")
+    p.add_argument(
+        "--checkpoint", type=positive_int, required=True, help="episodes of the checkpoint"
+    )
+    p.add_argument("--out", required=True, help="the .onnx file to write")
+
+    p = sub.add_parser(
+        "fingerprints",
+        help="check (or --write) the pinned fingerprints: tiny runs of every method and regime",
+    )
+    from repro.fingerprints import add_arguments as add_fingerprint_arguments
+
+    add_fingerprint_arguments(p)
 
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
@@ -331,6 +405,18 @@ def positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+SPEEDUP_RANGE = (0.01, 1000.0)  # 500 s to 0.2 ms a frame: beyond it a frame time overflows
+
+
+def speedup(text: str) -> float:
+    """--speedup: a positive number within SPEEDUP_RANGE."""
+    value = positive_float(text)
+    low, high = SPEEDUP_RANGE
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"expected a speedup in [{low:g}, {high:g}], got {text!r}")
     return value
 
 
@@ -393,7 +479,7 @@ def _add_watch_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--speedup",
         metavar="X",
-        type=positive_float,
+        type=speedup,
         default=1.0,
         help="play this many times faster than the real 5 Hz (default 1; a GIF's frame time "
         "is rounded to 10 ms, at least 20 ms)",
@@ -497,6 +583,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        check_environment()
         return COMMANDS[args.command](args)
     except (ConfigError, UsageError) as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
@@ -557,20 +644,25 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     if args.policy:
         return _evaluate_reference_policy(args)
+    given = [f"--{n}" for n in ("stage", "profile", "learner", "config") if getattr(args, n)]
+    if given:  # never evaluate in a task other than the one asked for without a word
+        raise UsageError(
+            f"{', '.join(given)} with --run: a run evaluates in its own task (for other "
+            "tasks: repro conditions, or repro record --profile/--stage)"
+        )
     if args.checkpoint is None:
         raise UsageError("--run needs --checkpoint N")
     import torch
 
     from repro import artifacts
     from repro.evaluate import evaluate_model, make_cases, summarize
-    from repro.runs import load_run_checkpoint
+    from repro.runs import load_run_checkpoint, missing_checkpoint, verify_recorded
 
     torch.set_num_threads(1)
     device = check_device(args.device)
     path = args.run / f"checkpoint_{args.checkpoint}.pt"
     if not path.exists():
-        available = sorted(p.name for p in args.run.glob("checkpoint_*.pt"))
-        raise UsageError(f"no checkpoint {path}; available: {', '.join(available) or 'none'}")
+        raise UsageError(missing_checkpoint(args.run, args.checkpoint))
     config, net, meta = load_run_checkpoint(args.run, args.checkpoint, device=device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
     results, _paths = evaluate_model(net, config, cases)
@@ -585,6 +677,7 @@ def cmd_evaluate(args) -> int:
     )
     recorded = args.run / f"eval_{args.checkpoint}.csv"
     if recorded.exists() and args.episodes == config.eval_episodes:
+        verify_recorded(args.run, recorded.name)
         same = recorded.read_bytes() == out.read_bytes()
         print(f"recorded evaluation {recorded}: {'identical' if same else 'DIFFERENT'}")
     return 0
@@ -648,12 +741,14 @@ def training_summary(run_dir) -> str:
 
 
 def _evaluate_reference_policy(args) -> int:
-    """``evaluate --policy heading_rule``: the Table IV protocol for a rule, not a run."""
+    """``evaluate --policy NAME``: the Table IV protocol for a rule, not a run."""
     from repro.config import EVAL_SEED, TaskConfig, _replace
 
     task_options = read_config_file(args.config).get("task", {})
     if not isinstance(task_options, dict):
         raise UsageError(f"config file {args.config!r}: 'task' must be a JSON object")
+    if args.learner:  # the learner's task fields (e.g. ROBOTIS's), under the file's
+        task_options = {**LEARNERS[args.learner].get("task", {}), **task_options}
     for name in ("stage", "profile"):
         if getattr(args, name) is not None:
             task_options[name] = getattr(args, name)
@@ -661,11 +756,11 @@ def _evaluate_reference_policy(args) -> int:
     if not args.out:
         raise UsageError("--policy needs --out FILE (where to write the evaluation CSV)")
     from repro import artifacts
-    from repro.agents.policy import HeadingRule
-    from repro.evaluate import evaluate, make_cases, summarize
+    from repro.evaluate import evaluate, make_cases, reference_policy, summarize
 
     cases = make_cases(task, args.episodes, EVAL_SEED)
-    results, _paths = evaluate(HeadingRule(args.skip), task, cases, EVAL_SEED)
+    policy = reference_policy(args.policy, task, args.skip)
+    results, _paths = evaluate(policy, task, cases, EVAL_SEED)
     artifacts.atomic_write_csv(Path(args.out), results)
     s = summarize(results)
     time_to_goal = format_time_to_goal(s["time_to_goal_s"])
@@ -694,7 +789,9 @@ def cmd_reproduce(args) -> int:
     if args.seeds is None:
         args.seeds = list(range(args.num_seeds or 5))
     data = Path(args.data)
-    check_grid(configs, args.seeds, data / "runs", force_restart=args.force_restart)
+    finished = check_grid(configs, args.seeds, data / "runs", force_restart=args.force_restart)
+    total = len(configs) * len(args.seeds)
+    print(f"{data}: {finished} of {total} runs already finished", flush=True)
     write_spec(data, configs, args.seeds)
     failures = run_grid(
         configs,
@@ -717,14 +814,23 @@ def cmd_reproduce(args) -> int:
 
 def cmd_figures(args) -> int:
     from repro.report import make_all
+    from repro.report.embed import refresh
 
-    make_all(args.data, args.figures, args.tables)
-    if args.report:
-        from repro.report.embed import refresh
-
+    warnings = make_all(args.data, args.figures, args.tables)
+    counts = {
+        d: sum(1 for p in Path(d).rglob("*") if p.is_file() and not p.name.startswith("."))
+        for d in dict.fromkeys((args.figures, args.tables))
+    }
+    print(
+        "figures: "
+        + ", ".join(f"{n} files in {d}" for d, n in counts.items())
+        + f" from {args.data}"
+        + (f"; {len(warnings)} warning(s) above" if warnings else "")
+    )
+    for report in args.report or []:
         # Block names are paths relative to the report's directory (the repository root).
-        for name in refresh(args.report, Path(args.report).resolve().parent):
-            print(f"{args.report}: refreshed the quote of {name}")
+        for name in refresh(report, Path(report).resolve().parent):
+            print(f"{report}: refreshed the quote of {name}")
     return 0
 
 
@@ -733,6 +839,27 @@ def cmd_status(args) -> int:
 
     print(status_text(Path(args.data)))
     return 0
+
+
+def cmd_export(args) -> int:
+    from repro.export import export_onnx
+
+    try:
+        info = export_onnx(args.run, args.checkpoint, args.out)
+    except ImportError as e:
+        raise UsageError(str(e)) from None
+    print(
+        f"{json.loads(info['method'])} seed {info['seed']} checkpoint {args.checkpoint} -> "
+        f"{args.out} (window {info['history']}, skip {info['action_skip']}; drive it with "
+        "repro.export.OnnxPolicy)"
+    )
+    return 0
+
+
+def cmd_fingerprints(args) -> int:
+    from repro import fingerprints
+
+    return fingerprints.run(args)
 
 
 def cmd_smoke(args) -> int:
@@ -749,6 +876,8 @@ COMMANDS = {
     "conditions": cmd_conditions,
     "smoke": cmd_smoke,
     "status": cmd_status,
+    "fingerprints": cmd_fingerprints,
+    "export": cmd_export,
 }
 COMMANDS.update(record=cmd_record, view=cmd_view)
 

@@ -12,6 +12,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -36,8 +37,9 @@ def current_umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file + fsync + rename (POSIX-atomic).
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> str:
+    """Write ``data`` to ``path`` via a temp file + fsync + rename (POSIX-atomic); returns
+    the sha256 of ``data`` (what a run records of the file when it writes it).
 
     The file gets the mode ``open`` would give it (0666 less the umask), not mkstemp's 0600.
     An OSError (a full disk, no permission, a file where a directory should be) is raised
@@ -54,6 +56,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        return hashlib.sha256(data).hexdigest()
     except BaseException as e:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
@@ -62,19 +65,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path: str | os.PathLike, text: str) -> str:
+    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path: str | os.PathLike, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+def atomic_write_json(path: str | os.PathLike, obj) -> str:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
-def atomic_write_csv(path: str | os.PathLike, frame) -> None:
+def atomic_write_csv(path: str | os.PathLike, frame) -> str:
     """Write a pandas DataFrame as CSV with a fixed float format (byte-stable output)."""
     buf = io.StringIO()
     frame.to_csv(buf, index=False, float_format="%.10g", lineterminator="\n")
-    atomic_write_text(path, buf.getvalue())
+    return atomic_write_text(path, buf.getvalue())
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -101,26 +104,61 @@ def file_record(path: Path) -> dict:
     return rec
 
 
+SELF_CHECKSUM = "manifest_sha256"
+
+
+def _content_sha256(manifest: dict) -> str:
+    """sha256 of a manifest's content: every field but its own checksum, canonical JSON."""
+    content = {k: v for k, v in manifest.items() if k != SELF_CHECKSUM}
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+
+
 def write_manifest(run_dir: str | os.PathLike, files: list[str], **fields) -> dict:
-    """Record ``files`` (names relative to ``run_dir``) with checksums, plus ``fields``."""
+    """Record ``files`` (names relative to ``run_dir``) with checksums, plus ``fields``, and
+    the checksum of all that (``SELF_CHECKSUM``): a changed config, method or seed is
+    refused like a changed file."""
     run_dir = Path(run_dir)
     manifest = {"format": MANIFEST_FORMAT, **fields}
     manifest["files"] = {name: file_record(run_dir / name) for name in sorted(files)}
+    manifest[SELF_CHECKSUM] = _content_sha256(manifest)
     atomic_write_json(run_dir / MANIFEST, manifest)
     return manifest
 
 
+# The manifest's fields and their JSON types (those present; "files" always).
+MANIFEST_FIELDS = {"files": dict, "method": str, "seed": int, "config": dict, "versions": dict}
+
+
+def _manifest_problem(manifest) -> str | None:
+    """Why a parsed manifest is not one (wrong format, checksum or shape), or None."""
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        return "unknown manifest format"
+    recorded = manifest.get(SELF_CHECKSUM)  # manifests written before it have none
+    if recorded is not None and recorded != _content_sha256(manifest):
+        return "manifest checksum mismatch (its content was changed)"
+    for key, kind in MANIFEST_FIELDS.items():
+        value = manifest.get(key, {} if key == "files" else kind())
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"manifest field {key!r} is not a JSON {kind.__name__}: {value!r}"[:200]
+    for name, rec in manifest.get("files", {}).items():
+        if not (isinstance(rec, dict) and isinstance(rec.get("sha256"), str)):
+            return f"manifest entry of {name!r} has no sha256"
+    return None
+
+
 def read_manifest(run_dir: str | os.PathLike) -> dict | None:
-    """The run's manifest, or None when there is none (an unfinished run)."""
+    """The run's manifest, or None when there is none (an unfinished run); a manifest that
+    is unreadable, of another format, changed (``SELF_CHECKSUM``) or of the wrong shape
+    raises CorruptFileError naming it."""
     path = Path(run_dir) / MANIFEST
     if not path.exists():
         return None
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, RecursionError) as e:
         raise CorruptFileError(f"{path}: unreadable manifest ({e})") from e
-    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
-        raise CorruptFileError(f"{path}: unknown manifest format")
+    if problem := _manifest_problem(manifest):
+        raise CorruptFileError(f"{path}: {problem}")
     return manifest
 
 
@@ -140,3 +178,24 @@ def verify_run(run_dir: str | os.PathLike) -> dict:
         if sha256_file(path) != rec["sha256"]:
             raise CorruptFileError(f"{path}: checksum differs from {run_dir / MANIFEST}")
     return manifest
+
+
+_SEED_DIR = re.compile(r"^seed(\d+)$")
+
+
+def check_place(run_dir: str | os.PathLike, recorded: dict, source) -> None:
+    """A run's record (its manifest, or config.json: ``source``) must name the method and
+    seed of its directory ``<method>/seed<k>``, so that a run copied under another method or
+    seed is refused by every reader alike (``repro figures``, ``evaluate``, ``load_policy``).
+    A directory not named ``seed<k>`` has no place to check."""
+    run_dir = Path(run_dir).resolve()
+    m = _SEED_DIR.match(run_dir.name)
+    if m is None:
+        return
+    place = {"method": run_dir.parent.name, "seed": int(m.group(1))}
+    for key, value in place.items():
+        if key in recorded and recorded[key] != value:
+            raise CorruptFileError(
+                f"{source}: {key} {recorded[key]!r} does not match its directory "
+                f"{place['method']}/seed{place['seed']}"
+            )

@@ -12,9 +12,10 @@ protocol's (``repro.evaluate``). Each (policy, condition) evaluation is cached i
     <data>/conditions/<condition>/<source>/<method>/seed<k>/eval_<checkpoint>.csv  (+ .json)
 
 where ``<source>`` is the data directory the run comes from (``runs`` for the default grid,
-``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec, so a rerun
-only computes what is missing or stale (another condition definition, checkpoint or version
-of the evaluation code: the task and the protocol, ``runs.EVALUATION_PATH``).
+``baselines`` for the heading rule) and the ``.json`` is the evaluation's spec with the CSV's
+sha256, so a rerun only computes what is missing, not the file computed, or stale (another
+condition definition, checkpoint or version of what the evaluation computes:
+``repro.numerics.EVALUATION_NUMERICS``).
 The heading rule appears as the methods ``heading_rule`` (skip 1) and
 ``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of other training regimes
 (``<data>/ros_gazebo/``, ...) are evaluated too, each under its own source name.
@@ -33,8 +34,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from repro import artifacts, lifecycle
-from repro.config import EVAL_SEED, TaskConfig
+from repro import artifacts, lifecycle, numerics
+from repro.config import EVAL_SEED, TaskConfig, task_dict
 from repro.schema import ENV_PROFILE_OPTIONS
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
@@ -148,17 +149,15 @@ def _base(item: Item) -> tuple[TaskConfig, int]:
 
 def _spec(item: Item, eval_episodes: int, task: TaskConfig) -> dict:
     """What an evaluation depends on; ``task`` is ``evaluation_task`` of the item."""
-    from repro.runs import EVALUATION_PATH, code_version
-
     spec = {
         "condition": dataclasses.asdict(item.condition),
-        "task": dataclasses.asdict(task),
+        "task": task_dict(task),
         "source": item.source,
         "method": item.method,
         "seed": item.seed,
         "checkpoint": item.checkpoint,
         "eval_episodes": eval_episodes,
-        "evaluation_code": code_version(EVALUATION_PATH),
+        "evaluation_numerics": numerics.EVALUATION_NUMERICS,
     }
     if item.run is not None:
         ckpt = Path(item.run) / f"checkpoint_{item.checkpoint}.pt"
@@ -166,14 +165,45 @@ def _spec(item: Item, eval_episodes: int, task: TaskConfig) -> dict:
     return spec
 
 
+def _with_evaluation_numerics(stored: dict) -> dict:
+    """A stored spec with its evaluation version as numerics: specs written before the
+    numerics version existed name the evaluation code's source hash instead."""
+    if "evaluation_code" in stored and "evaluation_numerics" not in stored:
+        stored = dict(stored)
+        code = stored.pop("evaluation_code")
+        stored["evaluation_numerics"] = numerics.LEGACY_EVALUATION_CODE_NUMERICS.get(code)
+    return stored
+
+
+def csv_problem(csv: Path, stored: dict) -> str | None:
+    """Why the cached ``csv`` is not the evaluation its stored spec describes, or None: its
+    sha256 differs from the spec's ``csv_sha256``, or (specs written before the checksum)
+    it does not hold ``eval_episodes`` numeric rows."""
+    recorded = stored.get("csv_sha256")
+    if recorded is not None:
+        return None if artifacts.sha256_file(csv) == recorded else "checksum differs from its spec"
+    from repro.report.data import read_csv_checked
+    from repro.schema import EVAL_COLUMNS
+
+    try:
+        rows = len(read_csv_checked(csv, EVAL_COLUMNS))
+    except artifacts.CorruptFileError as e:
+        return str(e).removeprefix(f"{csv}: ")
+    wanted = stored.get("eval_episodes")
+    return None if rows == wanted else f"{rows} rows, its spec says {wanted!r}"
+
+
 def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
     csv, meta = item.path(data), item.path(data).with_suffix(".json")
     if not (csv.exists() and meta.exists()):
         return False
     try:
-        stored = json.loads(meta.read_text())
-    except (OSError, ValueError):
+        stored = _with_evaluation_numerics(json.loads(meta.read_text()))
+        if not isinstance(stored, dict) or csv_problem(csv, stored) is not None:
+            return False  # not the file its spec describes: computed again
+    except (OSError, ValueError, TypeError):
         return False
+    stored = {k: v for k, v in stored.items() if k != "csv_sha256"}
     base = _base(item)[0]
     task = evaluation_task(item.condition, base)
     spec = _spec(item, eval_episodes, task)
@@ -240,8 +270,9 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
     starts = make_starts(task, cases, seed) if item.condition.random_start else None
     results, _paths = evaluate(policy, task, cases, seed, starts=starts)
     path = item.path(Path(data))
-    artifacts.atomic_write_csv(path, results)
-    artifacts.atomic_write_json(path.with_suffix(".json"), _spec(item, eval_episodes, task))
+    spec = _spec(item, eval_episodes, task)
+    spec["csv_sha256"] = artifacts.atomic_write_csv(path, results)  # the file computed
+    artifacts.atomic_write_json(path.with_suffix(".json"), spec)
     return str(path)
 
 
@@ -272,15 +303,32 @@ def run_sweep(
     ctx = mp.get_context("spawn")
     # Workers die with this process (their files are written atomically: a kill loses only
     # the evaluations in flight, which a rerun computes).
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=ctx,
         initializer=lifecycle.die_with_parent,
         initargs=(os.getpid(), signal.SIGKILL),
-    ) as pool:
+    )
+    try:
         futures = [pool.submit(evaluate_item, it, str(data), eval_episodes) for it in todo]
         for f in as_completed(futures):
             f.result()
             bar.update(1)
-    bar.close()
+    except BaseException:
+        _stop(pool)
+        raise
+    finally:
+        bar.close()
+    pool.shutdown(wait=True)
     return len(todo)
+
+
+def _stop(pool) -> None:
+    """Stop the sweep now (a stop signal, a failed evaluation): the evaluations in flight are
+    killed (a rerun computes them; the finished ones stay cached), the queued ones dropped.
+    Leaving the pool's block would instead wait for every queued evaluation."""
+    with lifecycle.deferred():  # a second signal must not interrupt the cleanup
+        for process in list(getattr(pool, "_processes", {}).values()):
+            if process.is_alive():
+                process.kill()
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -20,12 +20,22 @@ import os
 from dataclasses import dataclass, field
 
 from repro import schema
-from repro.schema import CONTROL_TIMESTEP, ENV_PROFILE_OPTIONS, resolve_env_profile
+from repro.schema import (
+    ENV_PROFILE_OPTIONS,
+    MAX_TIME_LIMIT,
+    resolve_env_profile,
+    time_limit_problem,
+)
 
 ENV_OPTIONS = ("lidar_noise", "collision_penalty", "goal_reward")
 PROFILE_FIELDS = ("profile", *ENV_PROFILE_OPTIONS)
 """TaskConfig fields of the env profile; left out of ``to_dict`` while at their defaults, so
 that the configs (and snapshot checks) of ideal runs read exactly as before they existed."""
+ROBOTIS_TASK_FIELDS = ("decision_limit",)
+ROBOTIS_AGENT_FIELDS = ("online_targets_steps", "terminal_rows", "loss_outputs", "fit_steps")
+"""The ROBOTIS learning rule's options (``LEARNERS``); like PROFILE_FIELDS, left out of
+``to_dict`` (and the conditions sweep's task specs) while at their defaults, so that the runs
+made before they existed read exactly as they did."""
 # Bytes per replay row (repro.agents.replay.ReplayMemory): a float32 observation of 26
 # values, then action (int64), reward (float32), terminal and is_transition (bool), step.
 REPLAY_ROW_BYTES = 26 * 4 + 8 + 4 + 1 + 1 + 8
@@ -62,6 +72,8 @@ def _check_types(obj) -> None:
             object.__setattr__(obj, f.name, float(value))
         elif f.type == "str":
             _check(isinstance(value, str), f"{f.name} must be a string, got {value!r}")
+        elif f.type == "bool":
+            _check(isinstance(value, bool), f"{f.name} must be true or false, got {value!r}")
 
 
 def physical_memory_bytes() -> int | None:
@@ -105,6 +117,10 @@ class TaskConfig:
     """'wheel' (ideal) or 'ground_truth_30hz', rounded to 0.01 (ros_gazebo). [ROBOTIS, xacro]"""
     stop_on_goal: bool | None = None
     """Stand after a goal until the next command (ros_gazebo True). [ROBOTIS setReward]"""
+    decision_limit: int | None = None
+    """Agent steps after which an episode is truncated (discount 1, not stored as terminal),
+    besides ``time_limit``; None = none. ROBOTIS: ``if t >= 500: done`` after step t counted
+    from 0, so 501 steps. [ROBOTIS]"""
 
     def __post_init__(self):
         _check(
@@ -113,11 +129,18 @@ class TaskConfig:
         )
         _check_types(self)
         _check(
-            self.time_limit >= CONTROL_TIMESTEP,
-            f"time_limit must be >= one control step ({CONTROL_TIMESTEP} s), "
-            f"got {self.time_limit!r}",
+            time_limit_problem(self.time_limit) is None, time_limit_problem(self.time_limit) or ""
+        )
+        _check(
+            self.time_limit <= MAX_TIME_LIMIT,
+            f"time_limit must be <= {MAX_TIME_LIMIT:g} s, got {self.time_limit!r}",
         )
         _check(self.lidar_noise >= 0, f"lidar_noise must be >= 0, got {self.lidar_noise!r}")
+        _check(
+            self.decision_limit is None
+            or (_is_int(self.decision_limit) and self.decision_limit >= 1),
+            f"decision_limit must be an integer >= 1 or null, got {self.decision_limit!r}",
+        )
         try:
             self.profile_options()
         except ValueError as e:
@@ -132,12 +155,19 @@ class TaskConfig:
     def env_options(self) -> dict:
         """Keyword arguments of ``repro.env.load`` besides stage, seed and time_limit."""
         options = {name: getattr(self, name) for name in ENV_OPTIONS}
+        if self.decision_limit is not None:
+            options["decision_limit"] = self.decision_limit
         if self.profile != "ideal":
             options["profile"] = self.profile
         for name in ENV_PROFILE_OPTIONS:
             if getattr(self, name) is not None:
                 options[name] = getattr(self, name)
         return options
+
+
+MAX_HIDDEN = 4096
+"""The widest hidden layer a config may ask for (64 times the paper's): a GRU of 4096 units
+holds 100 M weights; far wider ones fail to allocate, with a traceback."""
 
 
 @dataclass(frozen=True)
@@ -183,6 +213,24 @@ class AgentConfig:
     'per_episode': after every episode, what the ROBOTIS code does."""
     target_update_steps: int = 2000
     """Env steps between target syncs when target_update='steps'. [paper]"""
+    # The ROBOTIS learning rule (turtlebot3_machine_learning 33064da, nodes/
+    # turtlebot3_dqn_stage_1: trainModel and its loop), where it differs from Algorithm 1.
+    # Each is off by default; LEARNERS["robotis"] switches them all on (repro.agents.robotis).
+    online_targets_steps: int = 0
+    """TD targets bootstrap from the online net (dropout off) while the env steps so far, not
+    counting each episode's last, are <= this; 0 = always the target net [paper]. ROBOTIS:
+    ``trainModel()`` without ``target`` while ``global_step <= 2000``. [ROBOTIS]"""
+    terminal_rows: bool = False
+    """Each terminal transition of a minibatch adds a training row: its next window, with
+    the reward as the target of every output. [ROBOTIS trainModel]"""
+    loss_outputs: str = "taken"
+    """'taken': squared error of the taken action's Q [paper Algorithm 1]; 'all': Keras
+    ``mse`` over every output, the untaken ones targeting the online net's own prediction
+    (``predict``: dropout off). [ROBOTIS]"""
+    fit_steps: str = "one"
+    """'one': one gradient step per minibatch [paper]; 'keras_fit': the minibatch and its
+    extra rows shuffled and split into batches of ``batch_size``, one step each (two when
+    there is an extra row), as ``fit(X, Y, batch_size=64, epochs=1)``. [ROBOTIS]"""
 
     def __post_init__(self):
         _check_types(self)
@@ -203,6 +251,10 @@ class AgentConfig:
                 isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                 f"{name} must be an integer >= 1, got {value!r}",
             )
+        _check(
+            self.hidden <= MAX_HIDDEN,
+            f"hidden must be <= {MAX_HIDDEN} (the paper's is 64), got {self.hidden!r}",
+        )
         _check(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout!r}")
         _check(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
         _check(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
@@ -235,9 +287,33 @@ class AgentConfig:
             f"({self.replay_capacity})",
         )
         _check(
+            self.learning_starts < self.replay_capacity,
+            f"learning_starts ({self.learning_starts}) must be below replay_capacity "
+            f"({self.replay_capacity}): the replay holds at most capacity - 1 transitions, "
+            "so no gradient step would ever be taken",
+        )
+        _check(
             self.target_update in ("steps", "per_episode"),
             f"target_update must be 'steps' or 'per_episode', got {self.target_update!r}",
         )
+        _check(
+            _is_int(self.online_targets_steps) and self.online_targets_steps >= 0,
+            f"online_targets_steps must be an integer >= 0, got {self.online_targets_steps!r}",
+        )
+        _check(
+            self.loss_outputs in ("taken", "all"),
+            f"loss_outputs must be 'taken' or 'all', got {self.loss_outputs!r}",
+        )
+        _check(
+            self.fit_steps in ("one", "keras_fit"),
+            f"fit_steps must be 'one' or 'keras_fit', got {self.fit_steps!r}",
+        )
+
+    @property
+    def robotis_update(self) -> bool:
+        """Whether the gradient step is ROBOTIS's (``repro.agents.robotis``), not Algorithm 1's."""
+        defaults = AgentConfig.__dataclass_fields__
+        return any(getattr(self, n) != defaults[n].default for n in ROBOTIS_AGENT_FIELDS)
 
 
 # One agent, one config per method (names, labels and order: repro.schema). The paper's three
@@ -261,6 +337,39 @@ ABLATION_PARENTS = {
     "dqn_nodrop": ("dqn", {"dropout"}),
     "dqn_stack": ("dqn_nodrop", {"history"}),
     "dqn_skip": ("dqn", {"action_skip"}),
+}
+
+
+MAX_EVAL_EPISODES = 100_000
+"""The most evaluation cases a run or an evaluation may have (1000 times Table IV's 100): more
+cannot be meant, and their cases alone would take gigabytes and hours to build."""
+
+
+def check_eval_episodes(value, name: str = "eval_episodes") -> None:
+    _check(
+        _is_int(value) and 1 <= value <= MAX_EVAL_EPISODES,
+        f"{name} must be an integer in [1, {MAX_EVAL_EPISODES}], got {value!r}",
+    )
+
+
+# Learning rules: presets of fields, applied before a run's own overrides, so each element
+# can be switched off alone (make_run_config(method, learner="robotis", agent={...})).
+LEARNERS: dict[str, dict] = {
+    "paper": {},
+    # The ROBOTIS stage-1 example the paper builds on (turtlebot3_machine_learning 33064da).
+    # The collision reward is setReward's -200; a time-out after 501 decisions
+    # (decision_limit), with a time limit that never binds before it (a step spans at most
+    # two 0.2 s ticks under the loop's latency, so 501 steps < 201 s).
+    "robotis": {
+        "agent": {
+            "online_targets_steps": 2000,
+            "target_update": "per_episode",
+            "terminal_rows": True,
+            "loss_outputs": "all",
+            "fit_steps": "keras_fit",
+        },
+        "task": {"collision_penalty": -200.0, "decision_limit": 501, "time_limit": 1000.0},
+    },
 }
 
 
@@ -289,7 +398,8 @@ class RunConfig:
         _check(isinstance(self.method, str), f"method must be a string, got {self.method!r}")
         _check(isinstance(self.agent, AgentConfig), f"agent must be an object, got {self.agent!r}")
         _check(isinstance(self.task, TaskConfig), f"task must be an object, got {self.task!r}")
-        for name in ("episodes", "eval_episodes", "snapshot_every"):
+        check_eval_episodes(self.eval_episodes)
+        for name in ("episodes", "snapshot_every"):
             value = getattr(self, name)
             _check(
                 isinstance(value, int) and not isinstance(value, bool) and value >= 1,
@@ -319,20 +429,38 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        defaults = TaskConfig()
-        for name in PROFILE_FIELDS:
-            if d["task"][name] == getattr(defaults, name):
-                del d["task"][name]
+        d["task"] = task_dict(self.task, PROFILE_FIELDS + ROBOTIS_TASK_FIELDS)
+        agent_defaults = AgentConfig()
+        for name in ROBOTIS_AGENT_FIELDS:
+            if d["agent"][name] == getattr(agent_defaults, name):
+                del d["agent"][name]
         return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
 
-def make_run_config(method: str, **overrides) -> RunConfig:
-    """The preset for ``method`` with run-level (and ``agent``/``task`` dict) overrides."""
+def task_dict(task: TaskConfig, omit_at_default=ROBOTIS_TASK_FIELDS) -> dict:
+    """``task``'s fields, less those of ``omit_at_default`` that hold their default."""
+    d = dataclasses.asdict(task)
+    defaults = TaskConfig()
+    for name in omit_at_default:
+        if d[name] == getattr(defaults, name):
+            del d[name]
+    return d
+
+
+def make_run_config(method: str, learner: str = "paper", **overrides) -> RunConfig:
+    """The preset for ``method`` under ``learner`` (``LEARNERS``), with run-level (and
+    ``agent``/``task`` dict) overrides applied after the learner's."""
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    if learner not in LEARNERS:
+        raise ConfigError(f"unknown learner {learner!r}; choose from {', '.join(LEARNERS)}")
+    for part, fields in LEARNERS[learner].items():
+        given = overrides.get(part, {})
+        _check(isinstance(given, dict), f"{part} must be a JSON object of options, got {given!r}")
+        overrides[part] = {**fields, **given}
     agent = METHODS[method]
     task = TaskConfig()
     if "agent" in overrides:

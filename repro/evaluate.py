@@ -21,10 +21,11 @@ import numpy as np
 import pandas as pd
 
 from repro import env as nav
-from repro import schema
+from repro import lifecycle, schema
 from repro.agents.networks import StackedQNetwork
-from repro.agents.policy import GreedyPolicy, Policy
+from repro.agents.policy import ClearanceRule, GreedyPolicy, HeadingRule, Policy
 from repro.config import RunConfig, TaskConfig
+from repro.schema import REFERENCE_POLICIES
 
 
 def make_cases(task: TaskConfig, n: int, seed: int) -> np.ndarray:
@@ -71,6 +72,8 @@ def evaluate(
     env = make_env(task, seed) if env is None else env
     results, paths = [], []
     for case, goal in enumerate(cases):
+        # A stop signal deferred by the caller (training) ends the evaluation between cases.
+        lifecycle.check(lambda case=case: f"evaluation case {case + 1} of {len(cases)}")
         start = schema.START_POSE if starts is None else tuple(float(v) for v in starts[case])
         ts = nav.reset_to(env, start=start, goal=tuple(goal))
         action = policy.reset(nav.flatten_observation(ts.observation))
@@ -111,6 +114,16 @@ def evaluate(
         pd.DataFrame(results, columns=list(schema.EVAL_COLUMNS)),
         pd.DataFrame(paths, columns=list(schema.PATH_COLUMNS)),
     )
+
+
+def reference_policy(name: str, task: TaskConfig, action_skip: int = 1) -> Policy:
+    """The reference policy ``name`` for ``task`` (the clearance rule reads its beam layout)."""
+    if name == "heading_rule":
+        return HeadingRule(action_skip)
+    if name == "clearance_rule":
+        layout = task.profile_options()["beam_layout"]
+        return ClearanceRule(nav.BEAM_ANGLES[layout], action_skip)
+    raise ValueError(f"unknown reference policy {name!r}; choose from {REFERENCE_POLICIES}")
 
 
 def make_env(task: TaskConfig, seed: int):

@@ -11,6 +11,7 @@ local executor, used by the tests to exercise the SLURM code path without a clus
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import multiprocessing as mp
 import os
@@ -93,34 +94,65 @@ def plan(
 
 def check_grid(
     configs: list[RunConfig], seeds: list[int], out: Path, force_restart: bool = False
-) -> None:
+) -> int:
     """Before anything is written: duplicate methods or seeds, runs in use by another
-    process, and runs on disk of another config or code version are refused
-    (``runs.RunConflict``, naming them); with ``force_restart`` the latter are moved aside."""
+    process, and runs on disk of another config or numerics version are refused
+    (``runs.RunConflict``, naming them); with ``force_restart`` the latter are moved aside.
+    Returns how many of the runs are finished already."""
     methods = [c.method for c in configs]
     for what, values in (("methods", methods), ("seeds", list(seeds))):
         if len(set(values)) != len(values):
             raise ConfigError(f"{what} must be distinct, got {','.join(map(str, values))}")
+    finished = 0
     for config in configs:
         for seed in seeds:
             d = run_dir(out, config.method, seed)
             if d.exists():
                 with RunLock(d):
-                    check_run(d, config, force_restart)
+                    finished += check_run(d, config, force_restart) == "finished"
+    return finished
 
 
 def write_spec(data: Path, configs: list[RunConfig], seeds: list[int]) -> None:
-    """``<data>/grid.json``: the runs the report expects to find under ``<data>/runs``."""
-    artifacts.atomic_write_json(
-        Path(data) / "grid.json",
-        {
-            "methods": [c.method for c in configs],
-            "seeds": list(seeds),
-            "episodes": configs[0].episodes,
-            "checkpoints": list(configs[0].checkpoints),
-            "eval_episodes": configs[0].eval_episodes,
-        },
-    )
+    """``<data>/grid.json``: the runs the report expects to find under ``<data>/runs``.
+
+    A grid trained in parts (the paper's methods with 10 seeds, the ablations with 5) is one
+    spec: a spec already there with the same episodes, checkpoints and evaluation cases
+    keeps its methods and seeds, and gains these (``method_seeds``: each method's own), so a
+    call for a subset never rewrites it with less."""
+    path = Path(data) / "grid.json"
+    spec = {
+        "episodes": configs[0].episodes,
+        "checkpoints": list(configs[0].checkpoints),
+        "eval_episodes": configs[0].eval_episodes,
+    }
+    method_seeds = {c.method: sorted(seeds) for c in configs}
+    old = _read_spec(path)
+    if old is not None and all(old.get(k) == v for k, v in spec.items()):
+        before = old.get("method_seeds") or {m: old.get("seeds", []) for m in old["methods"]}
+        order = [*old["methods"], *(m for m in method_seeds if m not in old["methods"])]
+        method_seeds = {
+            m: sorted(set(before.get(m, [])) | set(method_seeds.get(m, []))) for m in order
+        }
+    spec = {
+        "methods": list(method_seeds),
+        "seeds": sorted(set().union(*method_seeds.values())),
+        **spec,
+    }
+    if len({tuple(v) for v in method_seeds.values()}) > 1:
+        spec["method_seeds"] = method_seeds
+    if old != spec:
+        artifacts.atomic_write_json(path, spec)
+
+
+def _read_spec(path: Path) -> dict | None:
+    """An existing grid.json, or None when there is none or it is not a spec."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError):
+        return None
+    ok = isinstance(old, dict) and isinstance(old.get("methods"), list)
+    return old if ok and isinstance(old.get("seeds", []), list) else None
 
 
 def _init_worker(parent: int) -> None:
@@ -203,7 +235,6 @@ def run_grid(
 
 
 def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
-    from concurrent.futures import ProcessPoolExecutor
     from multiprocessing.managers import SyncManager
 
     from tqdm import tqdm
@@ -224,13 +255,13 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
     runs_total = sum(len(j.seeds) for j in work)
     runs_done = 0
     length = {j.config.method: j.config.episodes for j in work}  # each run's own length
-    pool = ProcessPoolExecutor(
-        max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
-    )
+    queued, active = list(work), {}  # active: future -> (its group, the group's own pool)
     try:
-        futures = [pool.submit(_run_job, j, str(out), device, messages, os.getpid()) for j in work]
-        pending = set(futures)
-        while pending:
+        while queued or active:
+            while queued and len(active) < jobs:
+                job, pool = queued.pop(0), _group_pool(ctx)
+                future = pool.submit(_run_job, job, str(out), device, messages, os.getpid())
+                active[future] = (job, pool)
             try:
                 while True:
                     kind, method, seed, episode = messages.get(timeout=0.5)
@@ -240,29 +271,56 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
                     bar.set_postfix_str(f"runs done {runs_done}/{runs_total}", refresh=False)
             except queue.Empty:
                 pass
-            for f in [f for f in pending if f.done()]:
-                pending.discard(f)
-                name, error = f.result()
+            for f in [f for f in active if f.done()]:
+                job, pool = active.pop(f)
+                pool.shutdown(wait=True)
+                name, error = _outcome(f, job)
                 if error:
                     failures.append(f"{name}: {error}")
                     print(f"run group {name} failed: {error.splitlines()[0]}", file=sys.stderr)
     except lifecycle.Interrupted:
         with lifecycle.deferred():  # stop the workers at their next step, then go
-            for process in list(getattr(pool, "_processes", {}).values()):
-                if process.is_alive():
-                    process.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+            for _job, pool in active.values():
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
+                    if process.is_alive():
+                        process.terminate()
+                pool.shutdown(wait=True, cancel_futures=True)
             bar.close()
             manager.shutdown()
         raise
-    pool.shutdown(wait=True)
     bar.close()
     manager.shutdown()
     return failures
 
 
+def _group_pool(ctx):
+    """A pool of one worker for one group: a worker that dies (``kill -9``, out of memory)
+    breaks only its own group's pool, and the other groups train on."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(
+        max_workers=1, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
+    )
+
+
+def _outcome(future, job: Job) -> tuple[str, str | None]:
+    """(group, error or None) of a finished group; a worker that died is its group's error."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        return future.result()
+    except BrokenProcessPool:
+        return job.name, "its worker process died (killed or out of memory); rerun to resume"
+
+
 def _run_submitit(work, out, device, executor, slurm) -> list[str]:
-    import submitit
+    try:
+        import submitit
+    except ImportError:
+        raise ConfigError(
+            f"--executor {executor} needs submitit: pip install submitit "
+            "(or the package's [slurm] extra)"
+        ) from None
 
     folder = Path(out) / "submitit" / "%j"
     if executor == "slurm":

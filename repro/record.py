@@ -5,22 +5,30 @@ the same evaluation env and seed, and the cases before it run first (unrecorded)
 LiDAR noise, a function of the case sequence, is the evaluation's too. The policy acts
 exactly as it does there (``reset`` at the start, then one action per 0.2 s step).
 
-Each frame is the top-down camera (``top`` in turtlebot3.xml) at 480 x 480 with, drawn on
-it, the 24 LiDAR rays as the policy observed them (noisy ranges, along each beam's site axis,
-drawn from 0.1 m out so the robot stays visible),
-the goal circle (the goal radius), the path so far and the heading, and a text band
-below: step, time, action, reward, return, goals and, on the last frame, the outcome.
+Each frame is the top-down camera (``top`` in turtlebot3.xml) at 480 x 480, its field of
+view narrowed to the arena so that the robot reads, with, drawn on it, the 24 LiDAR rays as
+the policy observed them (noisy ranges, along each beam's site axis, drawn from 0.1 m out so
+the robot stays visible), the goal circle (the goal radius), the path so far, the robot's
+footprint and heading, and a text band below: the policy (wrapped), step, time, action,
+reward, return, goals, on the last frame the outcome, and a legend of the drawn colours.
 
 A case of n steps gives n + 1 frames: the start and the state after each step. Frames play
 at the real 5 Hz (0.2 s each), ``speedup`` times faster when asked. In a GIF the last frame
-of the recording is held 1.5 s longer so the outcome can be read (an MP4 has no hold).
+of the recording is held 1.5 s longer so the outcome can be read (an MP4 has no hold). A
+GIF is a standard one (full frames on one palette, read by ``imageio.v3.imread(path,
+index=None)`` in one call); its comment holds what it shows (``gif_provenance``): the
+checkpoint's sha256 and each case's steps and outcome, so that a test can tell a GIF that
+no longer matches the committed run.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,9 +38,18 @@ import numpy as np
 
 VIEW = 480
 """Side of the rendered top-down view, pixels."""
-BAND = 64
-"""Height of the text band below the view (480 + 64 = 544, a multiple of 16 for MP4)."""
+BAND = 96
+"""Height of the text band below the view (480 + 96 = 576, a multiple of 16 for MP4): up to
+two lines of label, two of state, one legend."""
 CAMERA = "top"
+VIEW_HALF_WIDTH = 2.0
+"""Half the side of the floor the view shows, m: the arena (walls' inner faces at 1.85 m)
+and a band of the walls. The camera's own field of view shows 2.3 m, where the robot is
+14 px wide."""
+ROBOT_RADIUS = 0.105
+"""The footprint circle drawn around the robot, m (TurtleBot3 Burger: 138 x 178 mm)."""
+LINE = 16
+"""Text line height in the band, px (the 14 px font)."""
 FINAL_HOLD_S = 1.5
 HEADING_RULE = "heading_rule"
 
@@ -66,6 +83,7 @@ class Source:
     task: object
     seed: int
     label: str
+    checkpoint_sha256: str | None = None  # of the checkpoint the policy was loaded from
 
 
 def policy_source(
@@ -87,10 +105,13 @@ def policy_source(
 
         if checkpoint is None:
             raise ValueError("--run needs --checkpoint")
+        from repro.artifacts import sha256_file
+
         p = repro.load_policy(run, checkpoint)
         config = p.config
         label = f"{config.method} {Path(run).name}, checkpoint {checkpoint}"
-        source = Source(p, config.task, config.eval_seed, label)
+        digest = sha256_file(Path(run) / f"checkpoint_{checkpoint}.pt")
+        source = Source(p, config.task, config.eval_seed, label, digest)
     elif policy == HEADING_RULE:
         from repro.agents.policy import HeadingRule
 
@@ -152,10 +173,28 @@ def play(
 
 
 # Drawing.
-def world_to_pixel(x, y, z=0.0, fovy_deg=45.0, camera_height=5.6, size=VIEW):
-    """Pixel (column, row) of world point (x, y, z) in the ``top`` camera's square image."""
-    half = (camera_height - z) * math.tan(math.radians(fovy_deg) / 2)
+def world_to_pixel(x, y, z=0.0, camera_height=5.6, size=VIEW, half_width=VIEW_HALF_WIDTH):
+    """Pixel (column, row) of world point (x, y, z) in the framed ``top`` camera's square
+    image, which shows ``half_width`` m either side of the origin on the floor."""
+    half = half_width * (camera_height - z) / camera_height
     return size / 2 * (1 + x / half), size / 2 * (1 - y / half)
+
+
+def framed_fovy(camera_height: float, half_width: float = VIEW_HALF_WIDTH) -> float:
+    """The vertical field of view, degrees, that shows ``half_width`` m of floor."""
+    return math.degrees(2 * math.atan(half_width / camera_height))
+
+
+def wrap(text: str, width: float, measure: Callable[[str], float]) -> list[str]:
+    """``text`` broken at spaces into lines no wider than ``width`` (``measure`` gives a
+    string's width); a single word wider than that gets a line of its own."""
+    lines: list[str] = []
+    for word in text.split(" "):
+        if lines and measure(f"{lines[-1]} {word}") <= width:
+            lines[-1] = f"{lines[-1]} {word}"
+        else:
+            lines.append(word)
+    return lines
 
 
 class Renderer:
@@ -172,7 +211,9 @@ class Renderer:
         m.vis.quality.offsamples = 0
         self.camera_id = m.name2id(CAMERA, "camera")
         self.camera_height = float(m.cam_pos[self.camera_id][2])
-        self.fovy = float(m.cam_fovy[self.camera_id])
+        # Narrow the camera to the arena (visual only, like the line above): the model's
+        # view wastes a fifth of the frame on the floor outside the walls.
+        m.cam_fovy[self.camera_id] = framed_fovy(self.camera_height)
         self.sites = [m.name2id(f"lidar_{k:02d}", "site") for k in range(24)]
         try:
             self.font = ImageFont.load_default(size=14)
@@ -181,7 +222,7 @@ class Renderer:
         self.path: list[tuple[float, float]] = []
 
     def _px(self, x, y, z=0.0):
-        return world_to_pixel(x, y, z, self.fovy, self.camera_height, VIEW)
+        return world_to_pixel(x, y, z, self.camera_height, VIEW)
 
     def _render(self, physics, frame: Frame) -> np.ndarray:
         """The camera picture; on a success frame with the marker at the goal just reached
@@ -232,16 +273,22 @@ class Renderer:
         # Path so far and heading.
         if len(self.path) > 1:
             draw.line([self._px(px, py) for px, py in self.path], fill=_PATH, width=2)
+        # The robot's footprint and heading, so that the robot reads at a glance.
         yaw = physics.robot_yaw()
         tip = (x + 0.25 * math.cos(yaw), y + 0.25 * math.sin(yaw))
         draw.line([self._px(x, y, 0.2), self._px(*tip, 0.2)], fill=_HEADING, width=3)
-        cx, cy = self._px(x, y, 0.2)
-        draw.ellipse([cx - 4, cy - 4, cx + 4, cy + 4], outline=_HEADING, width=2)
+        (x0, y0), (x1, y1) = (
+            self._px(x - ROBOT_RADIUS, y + ROBOT_RADIUS, 0.2),
+            self._px(x + ROBOT_RADIUS, y - ROBOT_RADIUS, 0.2),
+        )
+        draw.ellipse([x0, y0, x1, y1], outline=_HEADING, width=2)
 
         self._text(draw, frame)
+        self._legend(draw)
         return np.asarray(image)
 
     def _text(self, draw, f: Frame):
+        """The label (wrapped: a profile or stage makes it long), then the state."""
         from repro import env as nav
         from repro import schema
 
@@ -249,21 +296,38 @@ class Renderer:
         if f.action is not None:
             turn = f"action {f.action} (turn {nav.ANGULAR_VELOCITIES[f.action]:+.2f} rad/s)"
         reward = "-" if f.reward is None else f"{f.reward:+.2f}"
-        lines = [
-            f"{self.label} | case {f.case}, goal ({f.goal[0]:+.1f}, {f.goal[1]:+.1f})",
+        header = f"{self.label} | case {f.case}, goal ({f.goal[0]:+.1f}, {f.goal[1]:+.1f})"
+        state = [
             f"step {f.step:3d}  t {f.step * schema.CONTROL_TIMESTEP:4.1f} s  {turn}",
             f"reward {reward}  return {f.total_reward:+.1f}  goals {f.goals}",
         ]
         if f.outcome is not None:
-            lines[2] += f"  -> {f.outcome.upper()} at {f.step * schema.CONTROL_TIMESTEP:.1f} s"
+            state[1] += f"  -> {f.outcome.upper()} at {f.step * schema.CONTROL_TIMESTEP:.1f} s"
+        room = BAND // LINE - 1 - len(state)  # the legend takes the last line
+        lines = wrap(header, VIEW - 12, self.font.getlength)[:room] + state
         for i, line in enumerate(lines):
-            draw.text((6, VIEW + 3 + 20 * i), line, fill=(0, 0, 0), font=self.font)
+            draw.text((6, VIEW + 2 + LINE * i), line, fill=(0, 0, 0), font=self.font)
+
+    def _legend(self, draw):
+        """What the drawn colours mean, on the band's last line."""
+        y = VIEW + BAND - LINE + 1
+        x = 6
+        for color, name in (
+            (_RAY, "LiDAR rays"),
+            (_PATH, "path"),
+            (_HEADING, "robot, heading"),
+            (_GOAL, "goal (0.2 m radius)"),
+        ):
+            mid = y + LINE // 2 - 1
+            draw.line([(x, mid), (x + 16, mid)], fill=color, width=3)
+            draw.text((x + 20, y - 1), name, fill=(0, 0, 0), font=self.font)
+            x += 20 + int(self.font.getlength(name)) + 14
 
 
 # Writing.
-def gif_palette(frames: list[np.ndarray], shades: int = 9) -> list[tuple[int, int, int]]:
+def gif_palette(frames: list[np.ndarray], shades: int = 10) -> list[tuple[int, int, int]]:
     """The overlay's colours, black and white, and ``shades`` median-cut colours of the
-    scene (first, middle and last frame): 15 colours, plus one transparent index."""
+    scene (first, middle and last frame): 16 colours, so 4 bits per pixel."""
     from PIL import Image
 
     mosaic = np.concatenate([frames[0], frames[len(frames) // 2], frames[-1]], axis=0)
@@ -273,50 +337,71 @@ def gif_palette(frames: list[np.ndarray], shades: int = 9) -> list[tuple[int, in
     return fixed + [tuple(flat[i : i + 3]) for i in range(0, len(flat), 3)]
 
 
-def write_gif(path: Path, frames: list[np.ndarray], frame_s: float) -> None:
-    """A looping GIF: one 16-entry palette, no dithering, and every frame after the first
-    stores only the pixels that changed (the others transparent), which halves the size."""
+def gif_provenance(source: Source, finals: list[Frame]) -> dict:
+    """What a GIF shows, stored in its comment: the policy, its checkpoint's sha256, and
+    each recorded case's steps and outcome (a test compares them with the committed run)."""
+    return {
+        "label": source.label,
+        "checkpoint_sha256": source.checkpoint_sha256,
+        "cases": [{"case": f.case, "steps": f.step, "outcome": f.outcome} for f in finals],
+    }
+
+
+def read_gif_provenance(path: str | Path) -> dict:
+    """``gif_provenance`` as stored in a GIF written by ``write_gif``."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return json.loads(im.info["comment"])
+
+
+def write_gif(
+    path: Path, frames: list[np.ndarray], frame_s: float, provenance: dict | None = None
+) -> None:
+    """A standard looping GIF: every frame a full picture on one shared 16-colour palette,
+    no dithering (flat overlay colours stay exact), no transparency. Pillow stores each
+    frame after the first as the rectangle that changed, so the file stays small, and any
+    reader gets frames of one shape and mode."""
     from PIL import Image
 
     colors = gif_palette(frames)
-    transparent = len(colors)
-    table = [c for rgb in colors for c in rgb] + [255, 0, 255]
-    table += [0] * (3 * 16 - len(table))
-    # Quantize against the colours alone: the transparent slot repeats black (index 4),
-    # which comes first, so no picture pixel maps to it.
+    table = [c for rgb in colors for c in rgb]
     reference = Image.new("P", (1, 1))
-    reference.putpalette(table[: 3 * transparent] + [0, 0, 0] * (16 - transparent))
-    indices = [
-        np.asarray(Image.fromarray(f).quantize(palette=reference, dither=Image.Dither.NONE)).copy()
-        for f in frames
+    reference.putpalette(table)
+    paletted = [
+        Image.fromarray(f).quantize(palette=reference, dither=Image.Dither.NONE) for f in frames
     ]
-    images = [indices[0]]
-    for before, now in zip(indices, indices[1:], strict=False):
-        delta = now.copy()
-        delta[before == now] = transparent
-        images.append(delta)
-    paletted = []
-    for a in images:
-        im = Image.fromarray(a, "P")
-        im.putpalette(table)
-        paletted.append(im)
     ms = max(20, int(round(frame_s * 100)) * 10)  # GIF delays are in 1/100 s
     durations = [ms] * len(paletted)
     durations[-1] += int(FINAL_HOLD_S * 1000)
+    extra = {} if provenance is None else {"comment": json.dumps(provenance, sort_keys=True)}
+    with _replacing(path, ".gif") as tmp:
+        paletted[0].save(
+            tmp,
+            format="GIF",
+            save_all=True,
+            append_images=paletted[1:],
+            duration=durations,
+            loop=0,
+            disposal=1,
+            optimize=True,  # Pillow drops unused palette entries: about 40% smaller
+            **extra,
+        )
+
+
+@contextlib.contextmanager
+def _replacing(path: Path, suffix: str):
+    """A temp file of its own beside ``path`` (two writers never share one), renamed onto
+    ``path`` when the block succeeds and removed when it fails."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    paletted[0].save(
-        tmp,
-        format="GIF",
-        save_all=True,
-        append_images=paletted[1:],
-        duration=durations,
-        loop=0,
-        transparency=transparent,
-        disposal=1,
-        optimize=False,
-    )
-    os.replace(tmp, path)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{suffix}")
+    os.close(fd)
+    try:
+        yield Path(name)
+        os.replace(name, path)
+    except BaseException:
+        Path(name).unlink(missing_ok=True)
+        raise
 
 
 def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
@@ -328,14 +413,12 @@ def write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
             f"writing MP4 needs imageio-ffmpeg ({e}): pip install 'repro-lidar-nav[mp4]', "
             "or write a .gif"
         ) from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.mp4")
-    with imageio.get_writer(
-        tmp, fps=fps, codec="libx264", quality=7, macro_block_size=16
-    ) as writer:
+    with (
+        _replacing(path, ".mp4") as tmp,
+        imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=16) as writer,
+    ):
         for f in frames:
             writer.append_data(f)
-    os.replace(tmp, path)
 
 
 def record(
@@ -358,7 +441,7 @@ def record(
     finals = play(source, cases, lambda e, f: frames.append(renderer.frame(e, f)), env=env)
     frame_s = schema.CONTROL_TIMESTEP / speedup
     if suffix == ".gif":
-        write_gif(out, frames, frame_s)
+        write_gif(out, frames, frame_s, gif_provenance(source, finals))
     else:
         write_mp4(out, frames, 1.0 / frame_s)
     return finals

@@ -19,6 +19,7 @@ crafted file cannot run code. The training loop itself is ``repro.train``.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import io
@@ -27,6 +28,7 @@ import os
 import platform
 import re
 import shutil
+import stat
 import sys
 import time
 from pathlib import Path
@@ -35,7 +37,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from repro import artifacts, schema
+from repro import artifacts, numerics, schema
 from repro import env as nav
 from repro.agents.networks import StackedQNetwork
 from repro.config import ConfigError, RunConfig, run_config_from_dict
@@ -44,7 +46,8 @@ SNAPSHOT_FORMAT = 2  # 2: state.pt holds {"format", "sha256", "state": torch.sav
 LOCK = ".lock"
 # Config keys that cannot change a result, so a run may resume with another value.
 RESULT_NEUTRAL_KEYS = {"snapshot_every"}
-# Source files whose change can change a training result: their hash is the code version.
+# Source files of the training path: their hash is the code version, recorded as provenance
+# (``versions.repro_code``); a result's identity is its numerics version (repro.numerics).
 TRAINING_PATH = [
     "agents",
     "config.py",
@@ -60,15 +63,35 @@ def run_dir(out: str | Path, method: str, seed: int) -> Path:
     return Path(out) / method / f"seed{seed}"
 
 
+def missing_checkpoint(directory: str | Path, episode: int) -> str:
+    """Why ``<directory>/checkpoint_<episode>.pt`` cannot be loaded, and what can: the
+    run's checkpoints in episode order, or, for a method's directory, its seed runs."""
+    directory = Path(directory)
+    path = directory / f"checkpoint_{episode}.pt"
+    seeds = sorted(
+        (p for p in directory.glob("seed*") if p.is_dir() and _SEED_DIR.match(p.name)),
+        key=lambda p: int(p.name[4:]),
+    )
+    if seeds and not any(directory.glob("checkpoint_*.pt")):
+        names = ", ".join(p.name for p in seeds)
+        return f"{directory} is a method's directory, not a run: pass one of its runs ({names})"
+    found = sorted(
+        int(m.group(1))
+        for p in directory.glob("checkpoint_*.pt")
+        if (m := re.fullmatch(r"checkpoint_(\d+)\.pt", p.name))
+    )
+    return f"no {path}; available: {', '.join(map(str, found)) or 'none'}"
+
+
 def is_finished(directory: Path) -> bool:
     return (directory / artifacts.MANIFEST).exists()
 
 
 class RunConflict(ConfigError):
-    """A run directory holds a run of another config or code version, or is in use."""
+    """A run directory holds a run of another config or numerics version, or is in use."""
 
 
-# -- a run's identity: config and code version against what is on disk -----------------------
+# -- a run's identity: config and numerics version against what is on disk -------------------
 def config_differences(stored: dict, config: RunConfig) -> list[str]:
     """'key: old -> new' for every key whose value differs between a stored config dict and
     ``config``. Keys missing on either side are not compared (older runs lack newer fields),
@@ -91,15 +114,16 @@ def config_differences(stored: dict, config: RunConfig) -> list[str]:
     return out
 
 
-def _recorded(directory: Path) -> tuple[str, dict | None, str | None]:
-    """(what, stored config, code version) of the run on disk, from its manifest, else its
-    snapshot, else its config.json; (what, None, None) when there is nothing to compare."""
+def _recorded(directory: Path) -> tuple[str, dict | None, dict | None]:
+    """(what, stored config, versions) of the run on disk, from its manifest, else its
+    snapshot (whose state holds ``code`` and ``numerics``), else its config.json; (what,
+    None, None) when there is nothing to compare."""
     manifest = artifacts.read_manifest(directory)
     if manifest is not None:
-        return "finished", manifest.get("config"), manifest.get("versions", {}).get("repro_code")
+        return "finished", manifest.get("config"), manifest.get("versions", {})
     if has_snapshot(directory):
-        state = _read_snapshot(directory / "snapshot")
-        return "partial", json.loads(state["config"]), state.get("code")
+        state = _read_snapshot(snapshot_dir(directory))
+        return "partial", json.loads(state["config"]), state
     path = directory / "config.json"
     if path.exists():
         try:
@@ -121,23 +145,49 @@ def move_aside(directory: Path) -> Path:
     return target
 
 
+def numerics_differences(recorded: dict | None) -> list[str]:
+    """['numerics ... -> N'] when a manifest's versions or a snapshot's state was computed
+    by other numerics than this code's (``repro.numerics``), else []. A record of none
+    (a config.json alone) has nothing to compare."""
+    if recorded is None or numerics.numerics_of(recorded) == numerics.NUMERICS:
+        return []
+    return [f"{numerics.describe(recorded)} -> numerics {numerics.NUMERICS}"]
+
+
+def _note_source_change(directory: Path, recorded: dict | None) -> None:
+    """One info line when a run resumes under other source text but the same numerics."""
+    code = (recorded or {}).get("code")
+    if code and code != CODE_VERSION:
+        print(
+            f"info: {directory}: resuming a run of code version {code} under {CODE_VERSION}; "
+            f"same numerics ({numerics.NUMERICS}), so it continues",
+            file=sys.stderr,
+        )
+
+
 def check_run(directory: Path, config: RunConfig, force_restart: bool = False) -> str:
     """What to do with ``directory`` for ``config``: 'finished' (skip), 'resume' or 'new'.
 
-    A run of another config or code version, or with an unreadable snapshot, raises
-    RunConflict naming the differences, unless ``force_restart``, which moves it aside. A
-    finished run's leftover snapshot (a kill after its manifest) is removed.
+    A run of another config or numerics version, or with an unreadable snapshot, raises
+    RunConflict naming the differences, and a partial run whose files differ from those it
+    recorded (or lack a checkpoint) raises CorruptFileError naming the file, unless
+    ``force_restart``, which moves it aside. The
+    source hash (``repro_code``) is provenance only. A finished run's leftover snapshot (a
+    kill after its manifest) is removed.
     """
     directory = Path(directory)
     if not directory.exists():
         return "new"
     try:
-        what, stored, code = _recorded(directory)
+        what, stored, recorded = _recorded(directory)
         problems = [] if stored is None else config_differences(stored, config)
         if stored is not None and stored.get("method", config.method) != config.method:
             problems.insert(0, f"method {stored.get('method')!r} -> {config.method!r}")
-        if code is not None and code != CODE_VERSION:
-            problems.append(f"code version {code} -> {CODE_VERSION}")
+        problems += numerics_differences(recorded)
+        if not problems and what == "partial" and has_snapshot(directory):
+            # Before any training: the files the run wrote must be those it recorded, and
+            # a run that cannot be finished (a checkpoint gone) is refused now.
+            check_written(directory, *written_record(directory))
     except artifacts.CorruptFileError as e:
         if not force_restart:
             raise artifacts.CorruptFileError(
@@ -175,7 +225,7 @@ class RunLock:
     def acquire(self) -> RunLock:
         self.directory.mkdir(parents=True, exist_ok=True)
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666 & ~artifacts.current_umask())
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -196,6 +246,24 @@ class RunLock:
         self.fd = fd
         return self
 
+    def _open(self) -> int:
+        """The lock file's descriptor, never through a symlink: a link planted at the path
+        would have the run truncate and write into whatever it points to. A lock that is
+        not a plain file of its own (a FIFO, a device, a hard link to another file) is
+        refused for the same reason: the run truncates it."""
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+        try:
+            fd = os.open(self.path, flags, 0o666 & ~artifacts.current_umask())
+        except OSError as e:
+            if e.errno != errno.ELOOP:
+                raise
+            raise RunConflict(f"{self.path}: a symlink, not a lock file; remove it") from None
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink > 1:
+            os.close(fd)
+            raise RunConflict(f"{self.path}: not a lock file of its own (a plain file); remove it")
+        return fd
+
     def release(self) -> None:
         if self.fd is None:
             return
@@ -214,13 +282,9 @@ class RunLock:
         self.release()
 
 
-# The subset an evaluation of a saved checkpoint depends on: the task and the protocol (the
-# conditions sweep's cache key; a test recomputes a committed sweep file to back it).
-EVALUATION_PATH = ["agents/policy.py", "env", "evaluate.py", "schema.py"]
-
-
 def code_version(entries: list[str] = TRAINING_PATH) -> str:
-    """sha256 over source files (default: the training path, the code a result depends on)."""
+    """sha256 over source files (default: the training path): provenance, recorded as
+    ``repro_code``; what identifies a result is ``repro.numerics``."""
     root = Path(__file__).parent
     h = hashlib.sha256()
     for entry in entries:
@@ -247,6 +311,8 @@ def versions() -> dict:
         "dm_control": version("dm-control"),
         "numpy": np.__version__,
         "repro_code": CODE_VERSION,
+        "numerics": numerics.NUMERICS,
+        "platform": numerics.platform_key(),
     }
 
 
@@ -262,8 +328,8 @@ def make_network(config: RunConfig, n_models: int) -> StackedQNetwork:
 
 def save_checkpoint(
     path: Path, net: StackedQNetwork, k: int, config: RunConfig, seed: int, episode: int
-) -> None:
-    """Model k of ``net`` after ``episode`` episodes."""
+) -> str:
+    """Model k of ``net`` after ``episode`` episodes; returns the file's sha256."""
     meta = {
         "config": config.to_json(),
         "versions": json.dumps(versions()),
@@ -273,7 +339,7 @@ def save_checkpoint(
     }
     buf = io.BytesIO()
     torch.save({"model": net.model_state(k), "metadata": meta}, buf)
-    artifacts.atomic_write_bytes(path, buf.getvalue())
+    return artifacts.atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(
@@ -301,20 +367,16 @@ def load_run_checkpoint(
     directory: str | Path, episode: int, device: str = "cpu"
 ) -> tuple[RunConfig, StackedQNetwork, dict]:
     """``load_checkpoint`` of ``<run>/checkpoint_<episode>.pt``, verified first: against the
-    manifest's sha256 where the run has one, and its method, seed, episode and config
-    against the run directory (``<method>/seed<k>``, its manifest or config.json)."""
+    sha256 the run recorded (its manifest's, else its snapshot's: ``verify_recorded``), and
+    its method, seed, episode and config against the run directory (``<method>/seed<k>``,
+    which its manifest must match too, and its manifest or config.json)."""
     directory = Path(directory)
     path = directory / f"checkpoint_{episode}.pt"
+    verify_recorded(directory, path.name)
     manifest = artifacts.read_manifest(directory)
     stored = None
     if manifest is not None:
-        rec = manifest.get("files", {}).get(path.name)
-        if rec is None:
-            raise artifacts.CorruptFileError(f"{path}: not listed in {directory / 'manifest.json'}")
-        if artifacts.sha256_file(path) != rec["sha256"]:
-            raise artifacts.CorruptFileError(
-                f"{path}: checksum differs from {directory / 'manifest.json'}"
-            )
+        artifacts.check_place(directory, manifest, directory / artifacts.MANIFEST)
         stored = manifest.get("config")
     elif (directory / "config.json").exists():
         try:
@@ -323,11 +385,11 @@ def load_run_checkpoint(
             raise artifacts.CorruptFileError(f"{directory / 'config.json'}: unreadable") from e
     config, net, meta = load_checkpoint(path, device=device)
     expected = {"episode": episode}
+    if manifest is not None:
+        expected.update(method=manifest.get("method"), seed=manifest.get("seed"))
     if m := _SEED_DIR.match(directory.resolve().name):
         expected["seed"] = int(m.group(1))
         expected["method"] = directory.resolve().parent.name
-    if manifest is not None:
-        expected.update(method=manifest.get("method"), seed=manifest.get("seed"))
     for key, value in expected.items():
         if meta.get(key) != value:
             raise artifacts.CorruptFileError(
@@ -342,6 +404,20 @@ def load_run_checkpoint(
     return config, net, meta
 
 
+def verify_recorded(directory: Path, name: str) -> None:
+    """Check one file of a run against the sha256 the run recorded of it. A finished run's
+    file must be in its manifest; a partial run's is checked where its snapshot recorded
+    it (one written after the last snapshot has no record yet: a resume rewrites it)."""
+    directory = Path(directory)
+    written, where = written_record(directory)
+    path = directory / name
+    if name in written:
+        if artifacts.sha256_file(path) != written[name]:
+            raise artifacts.CorruptFileError(f"{path}: checksum differs from {where}")
+    elif is_finished(directory):
+        raise artifacts.CorruptFileError(f"{path}: not listed in {where}")
+
+
 # -- logs and the manifest --------------------------------------------------------------------
 def write_logs(directory: Path, rows: list, timing: list) -> None:
     artifacts.atomic_write_csv(
@@ -352,23 +428,79 @@ def write_logs(directory: Path, rows: list, timing: list) -> None:
     )
 
 
-def write_evaluation(directory: Path, episode: int, results, paths) -> None:
-    artifacts.atomic_write_csv(directory / f"eval_{episode}.csv", results)
-    artifacts.atomic_write_csv(directory / f"paths_{episode}.csv", paths)
+def write_evaluation(directory: Path, episode: int, results, paths) -> dict[str, str]:
+    """eval_<n>.csv and paths_<n>.csv; returns {name: sha256} of what was written."""
+    return {
+        f"{kind}_{episode}.csv": artifacts.atomic_write_csv(directory / f"{kind}_{episode}.csv", f)
+        for kind, f in (("eval", results), ("paths", paths))
+    }
+
+
+CHECKPOINT_FILES = (("checkpoint", "pt"), ("eval", "csv"), ("paths", "csv"))
+
+
+def checkpoint_files(checkpoints) -> list[str]:
+    """The files a run writes at each of ``checkpoints`` (weights, evaluation, paths)."""
+    return [f"{kind}_{c}.{ext}" for c in checkpoints for kind, ext in CHECKPOINT_FILES]
+
+
+# -- what a run wrote: {name: sha256}, recorded when written, checked before any use -------
+def check_written(directory: Path, written: dict[str, str], where: str) -> list[int]:
+    """Check the files a run recorded (``written``, from ``where``) against the disk; return
+    the checkpoints whose evaluation is missing (recomputed from the checkpoint). A file
+    that differs, or a missing checkpoint, raises CorruptFileError naming it."""
+    recompute = set()
+    for name, sha256 in sorted(written.items()):
+        path = directory / name
+        if not path.exists():
+            kind, episode = name.split(".")[0].split("_")
+            if kind == "checkpoint":
+                raise artifacts.CorruptFileError(
+                    f"{path}: recorded in {where} but missing; its evaluation and the "
+                    "training after it cannot be recomputed"
+                )
+            recompute.add(int(episode))
+        elif artifacts.sha256_file(path) != sha256:
+            raise artifacts.CorruptFileError(f"{path}: checksum differs from {where}")
+    return sorted(recompute)
+
+
+def written_record(directory: Path) -> tuple[dict[str, str], str]:
+    """({name: sha256}, where) of the files the run recorded: its manifest's when finished,
+    else its snapshot's (empty for a run without either, or a snapshot made before the
+    record existed)."""
+    manifest = artifacts.read_manifest(directory)
+    if manifest is not None:
+        files = manifest.get("files", {})
+        return {n: r["sha256"] for n, r in files.items()}, str(directory / artifacts.MANIFEST)
+    if has_snapshot(directory):
+        state = _read_snapshot(snapshot_dir(directory))
+        return dict(state.get("files", {})), str(snapshot_dir(directory) / "state.pt")
+    return {}, ""
 
 
 def finish(
-    directory: Path, config: RunConfig, seed: int, rows: list, timing: list, update: str
+    directory: Path,
+    config: RunConfig,
+    seed: int,
+    rows: list,
+    timing: list,
+    update: str,
+    written: dict[str, str],
 ) -> None:
     """Final logs, then the manifest (the run counts as finished), then no snapshot.
 
-    ``update`` names the gradient step's implementation (``DQNUpdate.info``)."""
+    ``update`` names the gradient step's implementation (``DQNUpdate.info``); ``written``
+    is {name: sha256} of the checkpoint files as the run wrote them: the manifest certifies
+    only those bytes."""
     write_logs(directory, rows, timing)
-    names = ["episodes.csv"] + [
-        f"{kind}_{c}.{ext}"
-        for c in config.checkpoints
-        for kind, ext in (("eval", "csv"), ("paths", "csv"), ("checkpoint", "pt"))
-    ]
+    names = ["episodes.csv"] + checkpoint_files(config.checkpoints)
+    missing = sorted(set(names[1:]) - set(written))
+    if missing:
+        raise artifacts.CorruptFileError(
+            f"{directory}: {', '.join(missing)} not written by this run; nothing certified"
+        )
+    check_written(directory, written, "what the run wrote")
     artifacts.write_manifest(
         directory,
         names,
@@ -394,8 +526,12 @@ def save_snapshot(
     rows: list,
     timing: list,
     update: str | None = None,
+    written: dict[str, str] | None = None,
 ) -> None:
     """A seed's full state at an episode boundary: new replay rows as a chunk, then state.pt.
+
+    ``written`` is {name: sha256} of the checkpoint files the run wrote so far, as it wrote
+    them: a resume checks them (``check_written``) instead of trusting what is on disk.
 
     ``update`` is the gradient step's numeric path (``DQNUpdate.info``): a resume under
     another one would mix two roundings in one run, so ``load_snapshot`` refuses it.
@@ -403,7 +539,7 @@ def save_snapshot(
     state.pt is written last and names every chunk with its checksum, so a kill at any point
     leaves either the previous snapshot or the new one, never a mix.
     """
-    snap = directory / "snapshot"
+    snap = snapshot_dir(directory)
     snap.mkdir(parents=True, exist_ok=True)
     chunks = _read_snapshot(snap)["chunks"] if (snap / "state.pt").exists() else []
     start = chunks[-1]["end"] if chunks else 0
@@ -428,6 +564,7 @@ def save_snapshot(
     state = {
         "config": config.to_json(),
         "code": CODE_VERSION,
+        "numerics": numerics.NUMERICS,
         "update": update,
         "seed": seed,
         "episode": len(rows),
@@ -437,6 +574,7 @@ def save_snapshot(
         "timing": timing,
         "chunks": chunks,
         "replay_transitions": len(replay),
+        "files": dict(written or {}),
     }
     buf = io.BytesIO()
     torch.save(state, buf)
@@ -458,27 +596,42 @@ def save_snapshot(
             old.unlink(missing_ok=True)
 
 
+def snapshot_dir(directory: Path) -> Path:
+    """``<run>/snapshot``, refused when it is a symlink: snapshots are written, read and
+    removed there, and none of that may reach a directory outside the run."""
+    snap = Path(directory) / "snapshot"
+    if snap.is_symlink():
+        raise artifacts.CorruptFileError(f"{snap}: a symlink, not the run's snapshot directory")
+    return snap
+
+
 def has_snapshot(directory: Path) -> bool:
-    return (directory / "snapshot" / "state.pt").exists()
+    return (snapshot_dir(directory) / "state.pt").exists()
 
 
 def load_snapshot(directory: Path, config: RunConfig, replay, update: str | None = None) -> dict:
-    """Refills ``replay`` from the snapshot's chunks (refusing another config, code version or,
-    when both are known, ``update`` path); returns the rest of the saved state:
+    """Refills ``replay`` from the snapshot's chunks (refusing another config, numerics version
+    or, when both are known, ``update`` path); returns the rest of the saved state:
     ``agent`` (for ``DQNAgent.load_seed_state``), ``env`` (for ``repro.env.set_state``),
-    ``rows`` and ``timing`` (the episode logs so far)."""
-    snap = directory / "snapshot"
+    ``rows`` and ``timing`` (the episode logs so far), ``files`` (what the run wrote)."""
+    snap = snapshot_dir(directory)
     state = _read_snapshot(snap)
     diff = config_differences(json.loads(state["config"]), config)
-    if state.get("code") != CODE_VERSION:
-        diff.append(f"code version {state.get('code')} -> {CODE_VERSION}")
-    if update is not None and state.get("update") not in (None, update):
-        diff.append(f"update {state['update']!r} -> {update!r} (resume with the first)")
+    diff += numerics_differences(state)
     if diff:
         raise RunConflict(
             f"{snap / 'state.pt'}: snapshot differs from this run ({'; '.join(diff)}); "
             "use another --out, or --force-restart to move the run aside"
         )
+    if update is not None and state.get("update") not in (None, update):
+        # --force-restart cannot help here (its check passed: same config and numerics).
+        raise RunConflict(
+            f"{snap / 'state.pt'}: snapshot differs from this run (update "
+            f"{state['update']!r} -> {update!r}): one run never mixes two roundings; resume "
+            "with --update as it was (autograd; fused or auto for a fused step), or use "
+            f"another --out, or move {directory} away by hand"
+        )
+    _note_source_change(directory, state)
     for chunk in state["chunks"]:
         path = snap / chunk["name"]
         try:
@@ -487,8 +640,11 @@ def load_snapshot(directory: Path, config: RunConfig, replay, update: str | None
             raise artifacts.CorruptFileError(f"{path}: missing replay chunk ({e})") from e
         if hashlib.sha256(data).hexdigest() != chunk["sha256"]:
             raise artifacts.CorruptFileError(f"{path}: replay chunk checksum mismatch")
-        with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
-            replay.import_rows(chunk["start"], {n: arrays[n] for n in arrays.files})
+        try:  # a chunk of the right checksum but the wrong content (a re-signed state.pt)
+            with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+                replay.import_rows(chunk["start"], {n: arrays[n] for n in arrays.files})
+        except (ValueError, KeyError, TypeError, IndexError) as e:
+            raise artifacts.CorruptFileError(f"{path}: not a replay chunk of this run ({e})") from e
     if len(replay) != state["replay_transitions"]:
         raise artifacts.CorruptFileError(f"{snap}: replay does not match the snapshot")
     return {
@@ -496,7 +652,18 @@ def load_snapshot(directory: Path, config: RunConfig, replay, update: str | None
         "env": _decode_arrays(state["task"]),
         "rows": [tuple(r) for r in state["rows"]],
         "timing": [tuple(r) for r in state["timing"]],
+        "files": _written_files(directory, config, state),
     }
+
+
+def _written_files(directory: Path, config: RunConfig, state: dict) -> dict[str, str]:
+    """The snapshot's record of the checkpoint files written so far. A snapshot made before
+    the record existed has none: its run's files on disk stand in, trusted as they were."""
+    if "files" in state:
+        return dict(state["files"])
+    done = [c for c in config.checkpoints if c <= state["episode"]]
+    names = [n for n in checkpoint_files(done) if (directory / n).exists()]
+    return {n: artifacts.sha256_file(directory / n) for n in names}
 
 
 def _read_snapshot(snap: Path) -> dict:

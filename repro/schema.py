@@ -15,6 +15,24 @@ ARENA_HALF_WIDTH = 1.85
 """Free space inside the walls is [-1.85, 1.85]^2 (m). [ROBOTIS stage 1 world]"""
 TIME_LIMIT = 50.0
 """Episode time limit in simulated seconds: 50 s = 250 control steps. [paper]"""
+MAX_TIME_LIMIT = 3600.0
+"""The longest time limit a run's task may have (18,000 steps; 72 times the paper's): a
+longer one cannot be meant, and an evaluation case under it could run for hours."""
+
+
+def time_limit_problem(value) -> str | None:
+    """Why ``value`` is no episode time limit (a finite number of simulated seconds of at
+    least one control step), or None. A NaN never truncates, a negative one at once."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return f"time_limit must be a number of seconds, got {value!r}"
+    if not (CONTROL_TIMESTEP <= float(value) < float("inf")):
+        return (
+            f"time_limit must be finite and >= one control step ({CONTROL_TIMESTEP} s), "
+            f"got {value!r}"
+        )
+    return None
+
+
 TASK_DEFAULTS = {
     # Gaussian range noise (m) of the Gazebo LDS-01 model the paper trained with.
     "lidar_noise": 0.01,
@@ -51,6 +69,10 @@ METHOD_LABELS = {
 """How tables and figures name each method; unknown methods are shown by their key."""
 FIGURE_PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
 """Fig. 6 / Fig. 7 panels (a), (b), (c), as in the paper."""
+REFERENCE_POLICIES = ("heading_rule", "clearance_rule")
+"""Policies that are not learned (``repro.evaluate.reference_policy``): the heading rule
+ignores the LiDAR; the clearance rule is the heading rule with a LiDAR check that turns away
+from an obstacle in the path."""
 
 
 def method_sort_key(method: str) -> tuple[int, str]:

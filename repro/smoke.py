@@ -29,12 +29,9 @@ REGIME_CHECKPOINTS = (5, 10)
 SWEEP_CONDITIONS = ["ideal", "ros_gazebo", "ideal_random_start"]
 SWEEP_CASES = 3
 FIGURES = [
-    "fig6_total_reward.png",
-    "fig6_total_reward.pdf",
-    "fig7_max_q.png",
-    "fig7_max_q.pdf",
-    "success_rate.png",
-    "trajectories.png",
+    f"{name}.{fmt}"
+    for name in ("fig6_total_reward", "fig7_max_q", "success_rate", "trajectories")
+    for fmt in ("png", "pdf")
 ]
 
 
@@ -136,18 +133,26 @@ def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
         root = Path(keep_dir) if keep_dir else Path(tmp)
         data = root / "data"
         start = time.perf_counter()
+
+        def stage(what: str) -> None:  # flushed: a log or CI shows where the minutes go
+            print(f"smoke: {what} ({time.perf_counter() - start:.0f} s)", flush=True)
+
         failures = []
         for directory, grid, seeds in (
             (data, configs(methods, CHECKPOINTS), SEEDS),
             (data / REGIME, configs(REGIME_METHODS, REGIME_CHECKPOINTS, profile=REGIME), [0]),
         ):
+            stage(f"training {len(grid)} method(s) x {len(seeds)} seed(s) into {directory}")
             write_spec(directory, grid, seeds)
             failures += run_grid(grid, seeds, directory / "runs", jobs=jobs, progress=False)
         if failures:
             print("smoke: training failed:\n  " + "\n  ".join(failures), file=sys.stderr)
             return 1
+        stage(f"conditions sweep ({', '.join(SWEEP_CONDITIONS)})")
         run_sweep(data, SWEEP_CASES, jobs, progress=False, only=SWEEP_CONDITIONS)
+        stage("figures and tables")
         make_all(data, root / "figures", root / "paper_tables")
+        stage("checking every output")
         problems = check_outputs(root, methods, SEEDS, CHECKPOINTS, EVAL_EPISODES)
         problems += check_outputs(
             root,

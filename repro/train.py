@@ -23,6 +23,7 @@ import numpy as np
 from repro import artifacts, lifecycle, runs
 from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
+from repro.agents.update import BACKENDS
 from repro.config import ConfigError, RunConfig
 from repro.evaluate import evaluate_model, make_cases
 
@@ -43,6 +44,7 @@ class SeedRun:
     rows: list = field(default_factory=list)  # episodes.csv rows so far
     timing: list = field(default_factory=list)  # timing.csv rows so far
     wall_offset: float = 0.0  # wall seconds spent before a resume
+    written: dict = field(default_factory=dict)  # {checkpoint file: sha256} as written
     reward: float = 0.0
     max_q: float = 0.0
     steps: int = 0
@@ -76,10 +78,12 @@ def train(
     step's implementation (``repro.agents.update``: "autograd", the default, or "fused" /
     "auto"; default from ``$REPRO_UPDATE``, which the grid's workers inherit); the manifest
     records it, since the two round differently. Each run directory is locked
-    (``runs.RunLock``) while it trains, and a run on disk of another config or code version
+    (``runs.RunLock``) while it trains, and a run on disk of another config or numerics version
     raises ``runs.RunConflict`` unless ``force_restart`` (which moves it aside).
     """
     update = update or os.environ.get("REPRO_UPDATE", "autograd")
+    if update not in BACKENDS:
+        raise ConfigError(f"the gradient step must be one of {', '.join(BACKENDS)}, got {update!r}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     dirs = [runs.run_dir(out, config.method, s) for s in seeds]
@@ -115,8 +119,8 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
     agent = DQNAgent(
         config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device, update
     )
-    batch = [_start_run(config, agent, k, seed, d) for k, (seed, d) in enumerate(todo)]
     cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
+    batch = [_start_run(config, agent, k, seed, d, cases) for k, (seed, d) in enumerate(todo)]
     bar = _progress_bar(config, batch, progress)
     start = time.perf_counter()
     failures: list[str] = []
@@ -161,7 +165,15 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
                 if on_episode is not None:
                     on_episode(config.method, run.seed, run.episode)
                 if run.episode >= config.episodes:
-                    runs.finish(run.dir, config, run.seed, run.rows, run.timing, agent.update.info)
+                    runs.finish(
+                        run.dir,
+                        config,
+                        run.seed,
+                        run.rows,
+                        run.timing,
+                        agent.update.info,
+                        run.written,
+                    )
                     leaving.add(k)
                 else:
                     agent.begin_episode(k, nav.flatten_observation(run.env.reset().observation))
@@ -175,8 +187,9 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
         raise NonFiniteError("; ".join(failures))
 
 
-def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory: Path):
-    """Seed k's env and run state: resumed from its snapshot, or new."""
+def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory: Path, cases):
+    """Seed k's env and run state: resumed from its snapshot (its files checked against
+    the snapshot's record, a lost evaluation recomputed from its checkpoint), or new."""
     task = config.task
     env = nav.load(
         task.stage, seed=env_seed(seed), time_limit=task.time_limit, **task.env_options()
@@ -184,15 +197,30 @@ def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory:
     run = SeedRun(seed=seed, dir=directory, env=env)
     if runs.has_snapshot(directory):
         state = runs.load_snapshot(directory, config, agent.replays[k], agent.update.info)
-        agent.load_seed_state(k, state["agent"])
-        nav.set_state(env, state["env"])
-        run.rows, run.timing = state["rows"], state["timing"]
+        try:  # a state.pt of the right checksum but not of this run (e.g. re-signed by hand)
+            agent.load_seed_state(k, state["agent"])
+            nav.set_state(env, state["env"])
+        except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as e:
+            where = runs.snapshot_dir(directory) / "state.pt"
+            raise artifacts.CorruptFileError(f"{where}: not a state of this run ({e})") from e
+        run.rows, run.timing, run.written = state["rows"], state["timing"], state["files"]
         run.wall_offset = run.timing[-1][1] if run.timing else 0.0
+        _recompute_lost_evaluations(run, config, cases, str(agent.device))
     else:
         directory.mkdir(parents=True, exist_ok=True)
         artifacts.atomic_write_json(directory / "config.json", config.to_dict())
     agent.begin_episode(k, nav.flatten_observation(env.reset().observation))  # 4
     return run
+
+
+def _recompute_lost_evaluations(run: SeedRun, config: RunConfig, cases, device: str) -> None:
+    """Check a resumed run's recorded files; an evaluation lost since it was recorded is
+    computed again from its (checked) checkpoint, on the training device as at first."""
+    where = str(runs.snapshot_dir(run.dir) / "state.pt")
+    for episode in runs.check_written(run.dir, run.written, where):
+        _, net, _ = runs.load_run_checkpoint(run.dir, episode, device=device)
+        results, paths = evaluate_model(net, config, cases)
+        run.written.update(runs.write_evaluation(run.dir, episode, results, paths))
 
 
 def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases, start) -> None:
@@ -215,10 +243,15 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     run.reset_sums()
     agent.end_episode(k)
     if run.episode in config.checkpoints:
-        path = run.dir / f"checkpoint_{run.episode}.pt"
-        runs.save_checkpoint(path, agent.online, k, config, run.seed, run.episode)
-        results, paths = evaluate_model(agent.online.copy_models([k]), config, cases)
-        runs.write_evaluation(run.dir, run.episode, results, paths)
+        name = f"checkpoint_{run.episode}.pt"
+        run.written[name] = runs.save_checkpoint(
+            run.dir / name, agent.online, k, config, run.seed, run.episode
+        )
+        try:
+            results, paths = evaluate_model(agent.online.copy_models([k]), config, cases)
+        except lifecycle.Interrupted as e:  # the resume starts from the last snapshot
+            raise lifecycle.Interrupted(e.signum, f"episode {run.episode} ({e.where})") from None
+        run.written.update(runs.write_evaluation(run.dir, run.episode, results, paths))
     if run.episode % config.snapshot_every == 0 and run.episode < config.episodes:
         runs.write_logs(run.dir, run.rows, run.timing)
         runs.save_snapshot(
@@ -231,6 +264,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
             run.rows,
             run.timing,
             agent.update.info,
+            run.written,
         )
 
 

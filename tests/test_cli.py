@@ -122,7 +122,7 @@ def test_missing_directories(argv, capsys):
 def test_evaluate_names_the_available_checkpoints(capsys, tmp_path):
     (tmp_path / "checkpoint_5.pt").write_bytes(b"")
     code, err = run_main(["evaluate", "--run", str(tmp_path), "--checkpoint", "7"], capsys)
-    assert code == 2 and "checkpoint_5.pt" in err
+    assert code == 2 and "checkpoint_7.pt; available: 5" in err
 
 
 def test_seed_lists():
@@ -252,3 +252,50 @@ def test_train_tensorboard_writes_per_episode_scalars(tmp_path, capsys):
     assert {"train/mean_max_q", "train/goals_reached", "train/collided"} <= set(
         events.Tags()["scalars"]
     )
+
+
+@pytest.mark.parametrize("flag", [["--profile", "ros_gazebo"], ["--stage", "3"]])
+def test_evaluate_refuses_task_flags_it_would_ignore_for_a_run(flag, capsys):
+    from repro.__main__ import main
+
+    run = Path(__file__).resolve().parents[1] / "data" / "runs" / "dqn_gru" / "seed0"
+    if not run.exists():
+        pytest.skip("no committed run")
+    with pytest.raises(SystemExit) as info:
+        main(["evaluate", "--run", str(run), "--checkpoint", "3000", *flag])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert info.value.code == 2 and len(err) == 1 and "a run evaluates in its own task" in err[0]
+
+
+def test_a_missing_checkpoint_lists_what_exists_in_episode_order(capsys):
+    import repro
+    from repro.__main__ import main
+
+    runs = Path(__file__).resolve().parents[1] / "data" / "runs" / "dqn_gru"
+    if not (runs / "seed0").exists():
+        pytest.skip("no committed run")
+    with pytest.raises(FileNotFoundError, match=r"available: 500, 1000, 3000$"):
+        repro.load_policy(runs / "seed0", 2000)
+    with pytest.raises(SystemExit) as info:
+        main(["evaluate", "--run", str(runs), "--checkpoint", "3000"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "pass one of its runs (seed0, seed1" in err
+
+
+def test_figures_says_what_it_wrote(tmp_path, monkeypatch, capsys):
+    import repro.report
+    from repro.__main__ import main
+
+    def fake_make_all(data, figures, tables):
+        for d, name in ((figures, "a.png"), (tables, "t.md"), (tables, "t.csv")):
+            Path(d).mkdir(parents=True, exist_ok=True)
+            (Path(d) / name).write_text("x")
+        return ["one warning"]
+
+    monkeypatch.setattr(repro.report, "make_all", fake_make_all)
+    (tmp_path / "data").mkdir()
+    argv = ["figures", "--data", str(tmp_path / "data"), "--figures", str(tmp_path / "f")]
+    assert main([*argv, "--tables", str(tmp_path / "t")]) == 0
+    out = capsys.readouterr().out
+    assert f"1 files in {tmp_path / 'f'}, 2 files in {tmp_path / 't'}" in out
+    assert "1 warning(s) above" in out

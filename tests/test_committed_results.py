@@ -2,6 +2,7 @@
 the committed paper_tables/table_iv.csv (and claims.md)."""
 
 import io
+import re
 import subprocess
 import tarfile
 from pathlib import Path
@@ -45,7 +46,8 @@ def test_make_figures_regenerates_every_committed_table_and_figure(tmp_path, mon
     made = {
         str(p.relative_to(tmp_path / "out")) for p in (tmp_path / "out").rglob("*") if p.is_file()
     }
-    committed = [n for n in _ls("paper_tables", "figures") if not n.startswith("figures/gifs/")]
+    # The GIFs are made by `make gifs` (rendering), checked against data/ below.
+    committed = [n for n in _ls("paper_tables", "figures") if not n.endswith(".gif")]
     assert sorted(made) == sorted(committed)  # nothing committed is stale or missing
     for name in committed:
         assert (tmp_path / "out" / name).read_bytes() == (ROOT / name).read_bytes(), name
@@ -63,24 +65,52 @@ def test_the_report_quotes_the_committed_tables():
     assert stale_blocks(ROOT / "REPRODUCTION.md", ROOT) == []
 
 
-def _committed_manifests() -> list[Path]:
-    patterns = ("data/runs/*/seed*/manifest.json", "data/supplementary/**/manifest.json")
-    return [ROOT / name for name in _ls(*patterns)]
+# The README's numbers are quoted from generated files: the results table and the GIF
+# captions. Outside those blocks it states no measured result, so none can go stale.
+README_BLOCKS = ("paper_tables/headline.md", "figures/gifs/captions.md")
+GENERATED = re.compile(r"<!-- BEGIN GENERATED (\S+) -->.*?<!-- END GENERATED \1 -->", re.DOTALL)
+FENCE = re.compile(r"^```.*?^```", re.DOTALL | re.MULTILINE)
+# A success rate or a time to goal written by hand: "87%", "7.3 s", "100/100".
+RESULT = re.compile(r"\d+(\.\d+)?\s?%|\d+\.\d+ s\b|\d+/\d+ goals")
 
 
-@pytest.mark.skipif(not _committed_manifests(), reason="no committed runs yet (issue 7)")
-def test_all_committed_runs_are_finished_and_share_one_code_version():
-    import json
+@pytest.mark.skipif(not _committed(ROOT / "README.md"), reason="no committed README")
+def test_the_readme_quotes_every_number_it_states_from_generated_files():
+    from repro.report.embed import stale_blocks
 
-    manifests = [json.loads(p.read_text()) for p in _committed_manifests()]
-    assert {m["status"] for m in manifests} == {"finished"}
-    versions = {m["versions"]["repro_code"] for m in manifests}
-    assert len(versions) == 1, versions
+    text = (ROOT / "README.md").read_text()
+    for name in README_BLOCKS:
+        assert f"<!-- BEGIN GENERATED {name} -->" in text, name
+    assert stale_blocks(ROOT / "README.md", ROOT) == []
+    prose = FENCE.sub("", GENERATED.sub("", text))
+    assert not [m.group(0) for m in RESULT.finditer(prose)]
+    assert len(text.splitlines()) <= 170  # a front page; the rest is in docs/
 
 
-# Issue 17 reruns every grid under one code version: every committed run must carry the
-# version of the code as it is now, so a change of the training path
-# (repro.runs.TRAINING_PATH) fails here until every grid is rerun.
+def _pages() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def test_every_relative_link_of_the_readme_and_docs_resolves():
+    for page in _pages():
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if "://" in target:
+                continue
+            assert (page.parent / target).exists(), f"{page.name}: {target}"
+        for target in re.findall(r'src="([^"]+)"', page.read_text()):
+            assert (page.parent / target).exists(), f"{page.name}: {target}"
+
+
+def test_the_readme_and_docs_speak_to_a_user():
+    # Words that only make sense inside the project's history.
+    internal = re.compile(
+        r"\bissue \d+|\bsittings?\b|project machine|(first|second) reproduction|"
+        r"\b[0-9a-f]{7}\b(?=`)",
+        re.IGNORECASE,
+    )
+    for page in _pages():
+        found = [m.group(0) for m in internal.finditer(page.read_text())]
+        assert not found, f"{page.name}: {found}"
 
 
 def _show(name: str) -> bytes:
@@ -90,19 +120,29 @@ def _show(name: str) -> bytes:
     ).stdout
 
 
+# A committed run is current when the code computes it today, bit for bit: its numerics
+# version (repro.numerics, guarded by tests/test_fingerprints.py) is this code's. A change of
+# the source text alone (a comment, a refactor) keeps every run current; a declared numerics
+# bump fails here, naming every run to retrain.
+
+
 @pytest.mark.skipif(not _ls("data/*manifest.json"), reason="no committed runs")
-def test_every_committed_manifest_carries_this_codes_version():
+def test_every_committed_run_is_finished_and_of_this_codes_numerics():
     import json
 
-    from repro.runs import CODE_VERSION
+    from repro import numerics
 
     names = _ls("data/*manifest.json")  # git's pathspec * spans directories
-    wrong = []
+    stale = []
     for name in names:
-        version = json.loads(_show(name))["versions"]["repro_code"]
-        if version != CODE_VERSION:
-            wrong.append(f"{name}: {version}")
-    assert not wrong, f"{len(wrong)} of {len(names)} committed runs, e.g. {wrong[0]}"
+        manifest = json.loads(_show(name))
+        assert manifest["status"] == "finished", name
+        if numerics.numerics_of(manifest["versions"]) != numerics.NUMERICS:
+            stale.append(f"{name} ({numerics.describe(manifest['versions'])})")
+    assert not stale, (
+        f"{len(stale)} of {len(names)} committed runs are not of numerics "
+        f"{numerics.NUMERICS}; retrain them: " + ", ".join(stale)
+    )
 
 
 @pytest.mark.skipif(not _ls("data/conditions/*/eval_*.json"), reason="no committed sweep")
@@ -186,3 +226,35 @@ def test_a_committed_conditions_evaluation_is_what_the_current_code_computes(tmp
         C.evaluate_item(item, str(tmp_path), 20)
         fresh = pd.read_csv(item.path(tmp_path))
         pd.testing.assert_frame_equal(fresh, pd.read_csv(committed).head(20))
+
+
+@pytest.mark.skipif(not _ls("figures/gifs/*.gif"), reason="no committed GIFs")
+def test_the_committed_gifs_show_the_committed_evaluation():
+    # A GIF records in its comment the checkpoint it was made from (sha256) and each case's
+    # steps and outcome: once a grid is retrained, a GIF not redrawn by `make gifs` fails
+    # here, as its caption (figures/gifs/captions.md, from the evaluation rows) would not.
+    import json
+
+    import imageio.v3 as iio
+    import pandas as pd
+
+    from repro.record import read_gif_provenance
+    from repro.report import gifs
+
+    names = {gifs.gif_name(m) for m in gifs.METHODS}
+    assert {Path(n).name for n in _ls("figures/gifs/*.gif")} == names
+    for method in gifs.METHODS:
+        run = DATA / "runs" / method / f"seed{gifs.SEED}"
+        manifest = json.loads(_show(f"data/runs/{method}/seed{gifs.SEED}/manifest.json"))
+        checkpoint = f"checkpoint_{gifs.CHECKPOINT}.pt"
+        evaluation = pd.read_csv(run / f"eval_{gifs.CHECKPOINT}.csv").set_index("case")
+        row = evaluation.loc[gifs.CASE]
+        outcome = "success" if row["success"] else "collision" if row["collided"] else "timeout"
+        path = ROOT / "figures" / "gifs" / gifs.gif_name(method)
+        told = read_gif_provenance(path)
+        assert told["checkpoint_sha256"] == manifest["files"][checkpoint]["sha256"], method
+        assert told["cases"] == [
+            {"case": gifs.CASE, "steps": int(row["steps"]), "outcome": outcome}
+        ], method
+        frames = iio.imread(path, index=None)  # a standard GIF: one call reads every frame
+        assert frames.shape[0] == row["steps"] + 1, method

@@ -160,3 +160,59 @@ def test_report_numbers_against_hand_computation(tmp_path):
     assert "falls below 80% success:** `b`." in md
     refs = R.reference_rows(tmp_path, "b")
     assert refs["success_rate"].tolist() == [0.5]
+
+
+def test_every_condition_has_a_readable_label():
+    from repro.conditions import conditions
+    from repro.report.conditions import condition_label
+
+    labels = [condition_label(c.name) for c in conditions()]
+    assert len(set(labels)) == len(labels)
+    for name, text in zip((c.name for c in conditions()), labels, strict=True):
+        assert "_" not in text, (name, text)  # no internal ids
+    assert condition_label("ros_gazebo_without_beam_layout") == (
+        "paper's loop except Gazebo's beam layout"
+    )
+    assert condition_label("ros_gazebo_C0.2") == "paper's loop, C = 0.2 s, no jitter"
+
+
+def test_conditions_figure_has_one_legend_outside_and_intervals(tmp_path):
+    import json
+
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from repro.report.conditions import COLUMNS, conditions_figure
+
+    (tmp_path / "conditions").mkdir()
+    names = ["ideal", "ros_gazebo_without_beam_layout"]
+    (tmp_path / "conditions" / "conditions.json").write_text(
+        json.dumps([{"name": n, "description": n} for n in names])
+    )
+    rows = [
+        (c, m, 3000, 5, 0.6, 0.4, 0.8, 7.0, 0.1, 0.3)
+        for c in names
+        for m in ("heading_rule", "dqn", "ros_gazebo_stage3/dqn")
+    ]
+    fig = conditions_figure(tmp_path, pd.DataFrame(rows, columns=COLUMNS))
+    try:
+        assert all(ax.get_legend() is None for ax in fig.axes)
+        assert len(fig.legends) == 1
+        titles = [ax.get_title() for ax in fig.axes]
+        assert titles == [
+            "trained in the ideal task, stage 1",
+            "trained in the paper's loop, stage 3 (obstacles)",
+        ]
+        assert not any("data/" in t for t in titles)
+        ticks = [t.get_text() for t in fig.axes[0].get_yticklabels()]
+        assert ticks == ["ideal task", "paper's loop except Gazebo's beam layout"]
+        assert "dashed line" in fig.get_suptitle()
+        # The interval over seeds is drawn as a bar from the CI's low to its high end.
+        segments = [
+            seg
+            for coll in fig.axes[0].collections
+            for seg in getattr(coll, "get_segments", lambda: [])()
+        ]
+        assert any(np.allclose([seg[0][0], seg[1][0]], [0.4, 0.8]) for seg in segments)
+    finally:
+        plt.close(fig)

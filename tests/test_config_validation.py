@@ -44,7 +44,7 @@ def configs(draw):
                     {"task": dict(TINY_TASK)},
                     {"task": {**TINY_TASK, "lidar_noise": 0}},
                     {"task": dict(TINY_TASK), "agent": {"target_update": "per_episode"}},
-                    {"task": dict(TINY_TASK), "agent": {"replay_capacity": 64}},
+                    {"task": dict(TINY_TASK), "agent": {"replay_capacity": 65}},
                     {"task": dict(TINY_TASK), "eval_seed": 0},
                 ]
             )
@@ -137,6 +137,12 @@ def test_every_config_trains_or_exits_2_with_one_line(obj, method, capsys):
         ({"agent": {"rmsprop_rho": 5}}, "rmsprop_rho"),
         ({"agent": {"replay_capacity": 1e12}}, "replay_capacity"),
         ({"agent": {"replay_capacity": 10**12}}, "memory"),
+        ({"agent": {"learning_starts": 200, "replay_capacity": 100}}, "learning_starts"),
+        ({"agent": {"replay_capacity": 64}}, "learning_starts"),  # 63 transitions at most
+        ({"task": {"time_limit": 1e300}}, "time_limit"),
+        ({"eval_episodes": 10**9}, "eval_episodes"),
+        ({"agent": {"hidden": 200000}}, "hidden"),
+        ({"checkpoints": ["x"]}, "checkpoints"),
         ({"checkpoints": 5}, "checkpoints"),
         ({"checkpoints": [True]}, "checkpoints"),
         ({"method": "dqn_gru"}, "--method"),
@@ -171,3 +177,48 @@ def test_config_file_run_keys_are_not_overridden_by_cli_defaults(tmp_path):
     path.write_text(json.dumps({"checkpoints": [2, 5]}))
     args = parser.parse_args(["train", "--method", "dqn", "--config", str(path)])
     assert make_run_config("dqn", **_run_options(args)).episodes == 5
+
+
+def _refused(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert info.value.code == 2 and len(lines) == 1 and "error" in lines[0], err
+    return lines[0]
+
+
+@pytest.mark.parametrize("content", ["[" * 100_000 + "]" * 100_000, "/dev/zero"])
+def test_a_config_file_nested_too_deep_or_endless_is_one_line(content, capsys, tmp_path):
+    path = content if content == "/dev/zero" else tmp_path / "deep.json"
+    if content != "/dev/zero":
+        path.write_text(content)
+    out = tmp_path / "runs"
+    line = _refused(["train", "--method", "dqn", "--out", str(out), "--config", str(path)], capsys)
+    assert "cannot read config file" in line and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "variable, value, expected",
+    [("REPRO_UPDATE", "bogus", "REPRO_UPDATE='bogus'"), ("MUJOCO_GL", "bogus", "MUJOCO_GL")],
+)
+def test_a_bad_environment_variable_is_one_line(variable, value, expected, capsys, tmp_path):
+    import subprocess
+    import sys
+
+    # MUJOCO_GL is read when mujoco is first imported: a fresh interpreter.
+    env = {**__import__("os").environ, variable: value}
+    out = tmp_path / "runs"
+    proc = subprocess.run(
+        [sys.executable, "-m", "repro", "train", "--method", "dqn", "--out", str(out)],
+        env=env, capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[1],
+    )  # fmt: skip
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and expected in lines[0], proc.stderr
+    assert not out.exists()
+
+
+def test_a_speedup_that_overflows_a_frame_time_is_one_line(capsys, tmp_path):
+    argv = ["record", "--policy", "heading_rule", "--out", str(tmp_path / "x.gif")]
+    line = _refused(argv + ["--speedup", "1e-300"], capsys)
+    assert "speedup" in line and not (tmp_path / "x.gif").exists()

@@ -62,7 +62,7 @@ def test_unknown_executor():
         run_grid(configs(episodes=2, checkpoints=(2,)), [0], "/tmp/unused-grid", executor="k8s")
 
 
-def test_a_worker_trains_groups_past_dynamos_recompile_limit(tmp_path, monkeypatch):
+def test_a_worker_trains_groups_past_dynamos_recompile_limit(tmp_path, monkeypatch, request):
     # The fused step compiles with static shapes (fullgraph=True, dynamic=False), once per
     # batch size, and a group's batch shrinks as its seeds finish. Two MLP groups of 5 in one
     # worker (10 compilations), or one group of 12, passed dynamo's limit of 8 and failed at
@@ -75,7 +75,10 @@ def test_a_worker_trains_groups_past_dynamos_recompile_limit(tmp_path, monkeypat
     from repro import grid
 
     config = torch._dynamo.config
-    monkeypatch.setattr(config, "recompile_limit", config.recompile_limit)  # restored after
+    # Restored by setattr: monkeypatch's undo leaves this config entry hidden (torch's config
+    # module hides an entry it was asked to delete), which breaks any later compile.
+    saved = config.recompile_limit
+    request.addfinalizer(lambda: setattr(config, "recompile_limit", saved))
     torch._dynamo.reset()
     step = torch.compile(lambda x: x + 1, backend="eager", fullgraph=True, dynamic=False)
 

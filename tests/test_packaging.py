@@ -7,6 +7,7 @@ editable install of this repository among them) are not processed and ``import r
 only find the installed wheel.
 """
 
+import importlib.util
 import os
 import shutil
 import site
@@ -106,6 +107,26 @@ def test_installed_package_loads_a_policy_and_records_outside_the_repository(ins
     assert proc.returncode == 2 and "repro record" in proc.stderr
 
 
+def test_installed_package_evaluates_exports_and_makes_the_gym_env(installed):
+    _, venv, tmp = installed
+    work = tmp / "robot"
+    work.mkdir()
+    drop = ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", "DISPLAY", "WAYLAND_DISPLAY")
+    env = {k: v for k, v in os.environ.items() if k not in drop} | {"HOME": str(tmp)}
+    run_dir = str(ROOT / "data/runs/dqn/seed0")
+    cli = str(venv / "bin" / "repro")
+    proc = run([cli, "evaluate", "--run", run_dir, "--checkpoint", "3000", "--episodes", "2",
+                "--out", "e.csv"], cwd=work, env=env)  # fmt: skip
+    assert "success rate" in proc.stdout and (work / "e.csv").exists()
+    if importlib.util.find_spec("onnxruntime") is not None:
+        run([cli, "export", "--run", run_dir, "--checkpoint", "3000", "--out", "p.onnx"],
+            cwd=work, env=env)  # fmt: skip
+        assert (work / "p.onnx").stat().st_size > 1000
+    code = "import gymnasium, repro; print(gymnasium.make(repro.GYM_IDS[1]).reset(seed=0)[0].shape)"
+    proc = run([str(venv / "bin" / "python"), "-c", code], cwd=work, env=env)
+    assert proc.stdout.strip() == "(26,)"
+
+
 def test_the_lock_satisfies_the_compatible_ranges():
     """pyproject.toml's ranges admit every exact pin of requirements.lock."""
     import re
@@ -130,3 +151,24 @@ def test_the_lock_satisfies_the_compatible_ranges():
         assert "==" not in str(req.specifier), f"{text}: exact pins belong in the lock"
         assert norm(req.name) in pins, f"{req.name} is not pinned in requirements.lock"
         assert req.specifier.contains(pins[norm(req.name)]), (text, pins[norm(req.name)])
+
+
+def test_the_slurm_executor_without_submitit_is_one_line(monkeypatch, tmp_path):
+    from repro import grid
+    from repro.config import ConfigError
+
+    monkeypatch.setitem(sys.modules, "submitit", None)  # as if not installed
+    with pytest.raises(ConfigError, match=r"needs submitit: pip install submitit"):
+        grid._run_submitit([], tmp_path, "cpu", "slurm", {})
+
+
+def test_the_metadata_names_the_license_the_oses_and_ships_py_typed():
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert (
+        project["license"] == "MIT"
+        and "Operating System :: POSIX :: Linux" in (project["classifiers"])
+    )
+    assert "submitit" not in " ".join(project["dependencies"])  # an extra: [slurm]
+    assert (ROOT / "repro" / "py.typed").exists()

@@ -86,3 +86,29 @@ def test_stable_baselines3_tools_work_on_the_registered_env_and_a_policy():
     model = sb3.PPO("MlpPolicy", gymnasium.make("repro/NavStage1-v0"), n_steps=256, seed=0)
     model.learn(total_timesteps=1000)
     assert model.num_timesteps >= 1000
+
+
+def test_a_policy_called_before_its_reset_says_so():
+    with pytest.raises(RuntimeError, match=r"policy.reset\(first_observation\)"):
+        HeadingRule()(np.zeros(26, dtype=np.float32))
+
+
+@pytest.mark.skipif(not (RUN / "checkpoint_3000.pt").exists(), reason="no committed run")
+def test_predict_drives_a_vectorised_env_with_a_window_and_skip_counter_per_env():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    seeds = (0, 1, 2)
+    venv = DummyVecEnv([lambda s=s: nav.make_gym(seed=s) for s in seeds])
+    venv.seed(0)
+    policy = repro.load_policy(RUN, 3000)  # skip 10, a window of 4
+    alone = [repro.load_policy(RUN, 3000) for _ in seeds]
+    obs = venv.reset()
+    starts = np.ones(len(seeds), dtype=bool)
+    for _ in range(40):
+        actions, _ = policy.predict(obs, episode_start=starts)
+        expected = [p.reset(o) if s else p(o) for p, o, s in zip(alone, obs, starts, strict=True)]
+        assert actions.tolist() == expected
+        obs, _, starts, _ = venv.step(actions)
+    with pytest.raises(ValueError, match="greedy"):
+        policy.predict(obs, episode_start=starts, deterministic=False)

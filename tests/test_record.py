@@ -2,26 +2,28 @@
 
 from pathlib import Path
 
-import numpy as np
+import imageio.v3 as iio
 import pandas as pd
 import pytest
-from PIL import Image
+from PIL import Image, ImageFont
 
 from repro.__main__ import main
-from repro.record import BAND, VIEW, world_to_pixel
+from repro.record import BAND, VIEW, read_gif_provenance, world_to_pixel, wrap
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / "data" / "runs" / "dqn_gru" / "seed0"
 
 
 def gif_frames(path):
+    """The frames as any reader gets them: imageio, in one call (a standard GIF: every frame
+    of one shape and mode), and the delays."""
+    frames = iio.imread(path, index=None)
     with Image.open(path) as im:
-        frames, durations = [], []
+        durations = []
         for i in range(im.n_frames):
             im.seek(i)
-            frames.append(np.asarray(im.convert("RGB")))
             durations.append(im.info["duration"])
-        return frames, durations
+    return list(frames), durations
 
 
 def red_near(frame, x, y, radius=10):
@@ -53,6 +55,20 @@ def test_a_checkpoint_case_as_gif_matches_the_recorded_evaluation(tmp_path, caps
     # a retrained grid changes: 44 steps in the first reproduction, 45 in the second).
     assert recorded["success"] == 1
     assert f"success after {int(recorded['steps'])} steps" in capsys.readouterr().out
+    # The GIF says what it shows: the checkpoint (by its sha256) and the case's outcome.
+    told = read_gif_provenance(out)
+    manifest = pd.read_json(RUN / "manifest.json", typ="series")
+    assert told["checkpoint_sha256"] == manifest["files"]["checkpoint_3000.pt"]["sha256"]
+    assert told["cases"] == [{"case": 0, "steps": int(recorded["steps"]), "outcome": "success"}]
+
+
+def test_a_long_header_wraps_inside_the_frame():
+    font = ImageFont.load_default(size=14)
+    text = "dqn_gru_skip seed0, checkpoint 3000, stage 3, profile ros_gazebo | case 12, goal"
+    lines = wrap(text, VIEW - 12, font.getlength)
+    assert len(lines) == 2 and " ".join(lines) == text
+    assert all(font.getlength(line) <= VIEW - 12 for line in lines)
+    assert wrap("short", VIEW, font.getlength) == ["short"]
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
@@ -97,3 +113,36 @@ def test_bad_record_arguments_exit_2(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0]
     assert not list(tmp_path.iterdir())
+
+
+def test_the_view_is_framed_on_the_arena_so_the_robot_reads():
+    from repro.record import ROBOT_RADIUS
+    from repro.schema import ARENA_HALF_WIDTH
+
+    left, _ = world_to_pixel(-ARENA_HALF_WIDTH, 0)
+    right, _ = world_to_pixel(ARENA_HALF_WIDTH, 0)
+    assert right - left >= 0.9 * VIEW and left >= 0 and right <= VIEW  # walls inside, near edges
+    footprint = world_to_pixel(ROBOT_RADIUS, 0, 0.2)[0] - world_to_pixel(-ROBOT_RADIUS, 0, 0.2)[0]
+    assert footprint >= 24  # px across the drawn footprint
+
+
+def test_two_writers_of_one_gif_never_share_a_temp_file(tmp_path, monkeypatch):
+    import numpy as np
+    from PIL import Image
+
+    from repro import record as rec
+
+    names = []
+    save = Image.Image.save
+
+    def spy(self, fp, *a, **k):
+        names.append(str(fp))
+        return save(self, fp, *a, **k)
+
+    monkeypatch.setattr(Image.Image, "save", spy)
+    frames = [np.full((8, 8, 3), v, dtype=np.uint8) for v in (0, 255)]
+    out = tmp_path / "x.gif"
+    rec.write_gif(out, frames, 0.2)
+    rec.write_gif(out, frames, 0.2)
+    assert len(set(names)) == 2 and str(out) + ".tmp" not in names
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.gif"]  # no temp file left

@@ -184,10 +184,79 @@ def test_figures_exist_and_are_valid(full):
         data = (figs / f"{name}.png").read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n"
         assert len(data) > 20_000
-    for name in ("fig6_total_reward", "fig7_max_q"):
-        data = (figs / f"{name}.pdf").read_bytes()
+    # Every figure has a vector PDF beside its PNG.
+    pngs = sorted(figs.rglob("*.png"))
+    assert pngs
+    for png in pngs:
+        data = png.with_suffix(".pdf").read_bytes()
         assert data[:5] == b"%PDF-"
         assert len(data) > 5_000
+
+
+def test_every_figure_title_names_its_regime(full):
+    import matplotlib.pyplot as plt
+
+    from repro.report.figures import curve_figure, success_figure, trajectory_figure
+
+    ds = load(full[1])
+    table = full[3]
+    regime = "paper's loop, stage 3 (obstacles)"
+    for fig in (
+        curve_figure(ds, "total_reward", "total reward", "Fig. 6", regime=regime),
+        success_figure(ds, table, pd.DataFrame(), regime=regime),
+        trajectory_figure(ds, regime=regime),
+    ):
+        assert regime in fig.get_suptitle()
+        plt.close(fig)
+
+
+def test_success_figure_legend_sits_outside_the_axes(full):
+    import matplotlib.pyplot as plt
+
+    from repro.report.figures import success_figure
+
+    fig = success_figure(load(full[1]), full[3], pd.DataFrame())
+    assert all(ax.get_legend() is None for ax in fig.axes)  # no legend over the curves
+    assert len(fig.legends) == 1
+    plt.close(fig)
+
+
+def test_trajectories_draw_the_goal_radius(full):
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from repro.report.figures import GOAL_RADIUS, trajectory_figure
+
+    fig = trajectory_figure(load(full[1]))
+    radii = {round(p.radius, 6) for ax in fig.axes for p in ax.patches if isinstance(p, Circle)}
+    assert GOAL_RADIUS in radii
+    plt.close(fig)
+
+
+def test_headline_table_puts_the_paper_beside_each_regime(full):
+    md = (full[0] / "out" / "paper_tables" / "headline.md").read_text()
+    header = md.splitlines()[0]
+    assert header.startswith("| method | paper (Table IV) | ideal task, stage 1 |")
+    assert "| DQN + GRU + action skipping (proposed) | 87% · 7.3 s |" in md
+    table = full[3]
+    row = table[(table.method == "dqn_gru") & (table.episodes == 3000)].iloc[0]
+    ours = f"{100 * row.success_rate:.0f}% · {row.time_to_goal_s:.1f} s"
+    assert f"| DQN + GRU | 57% · 10.8 s | {ours} |" in md
+
+
+def test_gif_captions_come_from_the_evaluation_rows(full):
+    root, data = full[0], full[1]
+    text = (root / "out" / "figures" / "gifs" / "captions.md").read_text()
+    for method in METHODS:
+        row = pd.read_csv(data / "runs" / method / "seed0" / "eval_3000.csv").iloc[0]
+        assert row["case"] == 0
+        steps = int(row["steps"])
+        if row["success"] == 1:
+            said = f"reaches the goal in {steps} steps ({0.2 * steps:.1f} s)"
+        else:
+            said = f"{'collides' if row['collided'] == 1 else 'times out'} after {steps} steps"
+        assert f"{said}</th>" in text, method
+        assert f'src="figures/gifs/{method}.gif"' in text
 
 
 def test_markdown_contents(full):

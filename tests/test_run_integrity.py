@@ -16,11 +16,11 @@ import pytest
 import torch
 from cli_helpers import _cli
 
-from repro import artifacts, runs
+from repro import artifacts, numerics, runs
 from repro.__main__ import main
 from repro.agents.dqn import DQNAgent
 from repro.config import make_run_config
-from repro.runs import RunConflict, RunLock, run_dir
+from repro.runs import RunConflict, RunLock, check_run, run_dir
 from repro.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -194,19 +194,64 @@ def test_reproduce_with_other_checkpoints_refuses_before_writing_grid_json(
     assert (data / "grid.json").read_text() == "{}\n"
 
 
-def test_a_partial_run_of_other_code_is_refused_and_force_restart_moves_it_aside(
-    tmp_path, monkeypatch
+def test_a_partial_run_of_other_source_text_but_the_same_numerics_resumes(
+    tmp_path, monkeypatch, capsys
+):
+    # A comment or a docstring changes the source hash, not what the code computes.
+    cfg = fast(episodes=6, checkpoints=(6,))
+    d = interrupted(cfg, tmp_path)
+    assert runs.has_snapshot(d)
+    monkeypatch.setattr(runs, "CODE_VERSION", "0123456789abcdef")
+    capsys.readouterr()
+    (d2,) = train(cfg, [0], tmp_path, progress=False)
+    info = [line for line in capsys.readouterr().err.splitlines() if line.startswith("info:")]
+    assert len(info) == 1 and "0123456789abcdef" in info[0] and "same numerics" in info[0]
+    manifest = artifacts.verify_run(d2)
+    assert manifest["versions"]["repro_code"] == "0123456789abcdef"
+    assert manifest["versions"]["numerics"] == numerics.NUMERICS
+    assert manifest["versions"]["platform"] == numerics.platform_key()
+    assert check_run(d2, cfg) == "finished"
+
+
+def test_a_partial_run_of_other_numerics_is_refused_and_force_restart_moves_it_aside(
+    tmp_path, monkeypatch, capsys
 ):
     cfg = fast(episodes=6, checkpoints=(6,))
     d = interrupted(cfg, tmp_path)
-    monkeypatch.setattr(runs, "CODE_VERSION", "0123456789abcdef")
-    with pytest.raises(RunConflict, match="code version .* -> 0123456789abcdef"):
+    monkeypatch.setattr(numerics, "NUMERICS", numerics.NUMERICS + 1)
+    new = numerics.NUMERICS
+    with pytest.raises(RunConflict, match=f"numerics {new - 1} -> numerics {new}"):
         train(cfg, [0], tmp_path, progress=False)
+    argv = ["train", "--method", "dqn", "--seeds", "0", "--out", str(tmp_path), "--no-progress"]
+    argv += ["--episodes", "6", "--checkpoints", "6", "--eval-episodes", "2"]
+    argv += ["--snapshot-every", "2", "--config", config_file(tmp_path)]
+    code, err = run_main(argv, capsys)
+    assert code == 2 and f"numerics {new - 1} -> numerics {new}" in one_line(err)
     (d2,) = train(cfg, [0], tmp_path, progress=False, force_restart=True)
     (old,) = d.parent.glob("seed0.old-*")
     assert (old / "snapshot" / "state.pt").exists()  # moved, never deleted
-    manifest = artifacts.verify_run(d2)
-    assert manifest["versions"]["repro_code"] == "0123456789abcdef"
+    assert artifacts.verify_run(d2)["versions"]["numerics"] == new
+
+
+def test_a_finished_run_of_other_numerics_is_refused(finished, tmp_path, monkeypatch):
+    d = tmp_path / "dqn" / "seed0"
+    shutil.copytree(finished, d)
+    assert check_run(d, fast()) == "finished"
+    monkeypatch.setattr(numerics, "NUMERICS", numerics.NUMERICS + 1)
+    with pytest.raises(RunConflict, match="finished run differs .*numerics"):
+        check_run(d, fast())
+
+
+def test_the_numerics_of_manifests_written_before_the_field_come_from_their_source_hash():
+    assert numerics.numerics_of({"repro_code": "90f267b63e4395fc"}) == numerics.NUMERICS
+    assert numerics.numerics_of({"repro_code": "cb03921e3fe6ff7f"}) == 1
+    assert numerics.numerics_of({"code": "90f267b63e4395fc"}) == numerics.NUMERICS  # snapshots
+    assert numerics.numerics_of({"repro_code": "0123456789abcdef"}) is None
+    assert numerics.numerics_of({"numerics": 7, "repro_code": "cb03921e3fe6ff7f"}) == 7
+    assert (
+        "unknown numerics (code version 0123456789abcdef)"
+        in runs.numerics_differences({"repro_code": "0123456789abcdef"})[0]
+    )
 
 
 def test_the_report_ignores_evaluations_of_another_config(finished, tmp_path):

@@ -14,8 +14,8 @@ def _run(root, method, seed, timing, episodes=1000, finished=False, failed=False
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"method": method, "episodes": episodes}))
     (d / "timing.csv").write_text("episode,wall_s\n" + "".join(f"{e},{w}\n" for e, w in timing))
-    if finished:
-        (d / "manifest.json").write_text("{}")
+    if finished:  # a manifest status can read (one it cannot is "corrupt", never done)
+        (d / "manifest.json").write_text(json.dumps({"format": 1, "files": {}}))
     if failed:
         (d / "failed.json").write_text("{}")
 

@@ -13,8 +13,8 @@ The paper's pseudo-code, line by line, for S seeds trained in lockstep (S = 1 is
              a_{t-1} if t mod skip != 0,           the rule evaluation uses too)
              argmax_a Q(phi_t, a) otherwise
     9-11   execute, observe r_t, store        -> ``observe``
-    12-14  sample a minibatch, y_j, one        -> ``learn``
-           gradient step on (y_j - Q)^2
+    12-14  sample a minibatch, y_j, one        -> ``learn`` (or, with the ROBOTIS
+           gradient step on (y_j - Q)^2            options, ``repro.agents.robotis``)
          end of episode: epsilon decay,       -> ``end_episode``
          (target sync per episode, option)
 
@@ -35,8 +35,9 @@ from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
 from repro.agents.policy import History, skip_or_decide
 from repro.agents.replay import ReplayMemory
+from repro.agents.robotis import robotis_step
 from repro.agents.update import DQNUpdate
-from repro.config import AgentConfig
+from repro.config import AgentConfig, ConfigError
 
 AGENT_STREAM = 1  # SeedSequence stream ids: each consumer of a seed gets its own stream
 TORCH_STREAM = 2
@@ -80,9 +81,19 @@ class DQNAgent:
         )
         # Lines 12-14 (the gradient step): "autograd" (the reference, bit-identical to the
         # committed runs) or "fused" / "auto" (one compiled function; repro.agents.update).
+        # The ROBOTIS learner's step exists only on autograd ("auto" picks it).
+        if config.robotis_update:
+            if update_backend == "fused":
+                raise ConfigError(
+                    "the ROBOTIS learner options run on the autograd update only; "
+                    "use --update autograd or auto"
+                )
+            update_backend = "autograd"
         self.update = DQNUpdate(
             self.online, self.target, self.optimizer, config.gamma, update_backend
         )
+        if config.robotis_update:
+            self.update.info += "; ROBOTIS learner (repro.agents.robotis)"
         self.replays = [
             ReplayMemory(config.replay_capacity, obs_dim, config.history) for _ in range(s)
         ]
@@ -92,6 +103,7 @@ class DQNAgent:
         self.prev_action = np.zeros(s, dtype=np.int64)
         self.env_steps = np.zeros(s, dtype=np.int64)
         self.updates = np.zeros(s, dtype=np.int64)
+        self.episodes = np.zeros(s, dtype=np.int64)  # completed (the ROBOTIS global_step)
         self.failed: dict[int, str] = {}  # batch index -> why that seed must stop
 
     # -- acting (Algorithm 1, lines 4 and 6-8) ------------------------------------------------
@@ -142,6 +154,7 @@ class DQNAgent:
 
     def end_episode(self, k: int) -> None:
         cfg = self.config
+        self.episodes[k] += 1
         self.epsilon[k] = max(cfg.epsilon_min, self.epsilon[k] * cfg.epsilon_decay)
         if cfg.target_update == "per_episode":
             self.target.copy_from(self.online, [k])
@@ -167,8 +180,13 @@ class DQNAgent:
             batch = self.replays[k].sample(b, self.rngs[k])
             obs[k], action[k], reward[k] = batch.obs, batch.action, batch.reward
             terminal[k], next_obs[k] = batch.terminal, batch.next_obs
-        masks = self._dropout_masks(b, ready)
-        losses_now = self.update(obs, action, reward, terminal, next_obs, ready, masks)
+        if cfg.robotis_update:
+            losses_now = robotis_step(
+                self, obs, action, reward, terminal, next_obs, ready, self.online_targets()
+            )
+        else:
+            masks = self._dropout_masks(b, ready)
+            losses_now = self.update(obs, action, reward, terminal, next_obs, ready, masks)
         bad = ready & ~np.isfinite(losses_now)
         for k in np.flatnonzero(bad):  # no step was applied to them; the caller stops them
             self.failed.setdefault(int(k), "non-finite loss")
@@ -176,6 +194,14 @@ class DQNAgent:
         self.updates[ready] += 1
         losses[ready] = losses_now[ready]
         return losses
+
+    def online_targets(self) -> np.ndarray:
+        """(S,) whether this step's TD targets bootstrap from the online net: ROBOTIS's
+        ``global_step <= 2000``, its global_step being the env steps before this one that
+        did not end an episode (its loop breaks before counting an episode's last step)."""
+        limit = self.config.online_targets_steps
+        global_step = self.env_steps - 1 - self.episodes
+        return (global_step <= limit) if limit > 0 else np.zeros(len(self.seeds), bool)
 
     def _dropout_masks(self, batch: int, ready: np.ndarray) -> torch.Tensor | None:
         """Per-seed dropout masks from each seed's own generator; a seed that does not train
@@ -199,7 +225,7 @@ class DQNAgent:
         self.update.select(indices)  # the networks and the optimizer state
         for name in ("seeds", "rngs", "torch_gens", "replays", "histories"):
             setattr(self, name, [getattr(self, name)[i] for i in indices])
-        for name in ("epsilon", "t", "prev_action", "env_steps", "updates"):
+        for name in ("epsilon", "t", "prev_action", "env_steps", "updates", "episodes"):
             setattr(self, name, getattr(self, name)[indices])
         self.failed = {indices.index(k): why for k, why in self.failed.items() if k in indices}
 
@@ -215,6 +241,7 @@ class DQNAgent:
             "prev_action": int(self.prev_action[k]),
             "env_steps": int(self.env_steps[k]),
             "updates": int(self.updates[k]),
+            "episodes": int(self.episodes[k]),
             "numpy_rng": self.rngs[k].bit_generator.state,
             "torch_rng": self.torch_gens[k].get_state(),
         }
@@ -231,5 +258,8 @@ class DQNAgent:
         self.prev_action[k] = state["prev_action"]
         self.env_steps[k] = state["env_steps"]
         self.updates[k] = state["updates"]
+        # Snapshots from before the counter existed are of runs without the ROBOTIS options,
+        # which do not read it.
+        self.episodes[k] = state.get("episodes", 0)
         self.rngs[k].bit_generator.state = state["numpy_rng"]
         self.torch_gens[k].set_state(state["torch_rng"])

@@ -13,6 +13,7 @@ no exploration); ``HeadingRule`` is the memoryless reference that ignores the Li
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -64,6 +65,11 @@ class Policy:
         return self._act()
 
     def __call__(self, obs: np.ndarray) -> int:
+        if not hasattr(self, "t"):
+            raise RuntimeError(
+                "call policy.reset(first_observation) at the start of each episode, "
+                "then policy(observation) at every later step"
+            )
         self._push(np.asarray(obs, dtype=np.float32))
         return self._act()
 
@@ -74,19 +80,50 @@ class Policy:
         return action
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        """(action, state) as Stable-Baselines3's ``BasePolicy.predict`` returns them.
+        """(action(s), state) as Stable-Baselines3's ``BasePolicy.predict`` returns them.
 
-        A vectorised gym env passes observations (n_envs, 26) with ``episode_start`` flags;
-        this policy follows one env, so it takes n_envs == 1 (or a single observation).
+        ``obs`` is one observation (26,) or one per env of a vectorised env (n_envs, 26);
+        each env gets its own window and skip counter (env 0 is this policy itself), and an
+        env whose ``episode_start`` flag is set begins a new episode. Without flags, a call
+        with ``state`` None starts every env (SB3's first call). The policy is greedy:
+        ``deterministic=False`` is refused rather than ignored.
         """
+        if not deterministic:
+            raise ValueError("this policy is greedy: predict(..., deterministic=True)")
         obs = np.asarray(obs, dtype=np.float32)
         single = obs.ndim == 1
-        if not single and obs.shape[0] != 1:
-            raise ValueError(f"a Policy drives one env; got {obs.shape[0]} observations")
-        flat = obs if single else obs[0]
-        start = state is None if episode_start is None else bool(np.asarray(episode_start).any())
-        action = self.reset(flat) if start or not hasattr(self, "t") else self(flat)
-        return (np.int64(action) if single else np.array([action])), True
+        batch = obs[None] if single else obs
+        n = batch.shape[0]
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(n)
+        else:
+            starts = np.full(n, state is None)
+        while len(self._envs()) < n:
+            self._env_policies.append(self._fork())
+        actions = np.array(
+            [
+                p.reset(o) if start or not hasattr(p, "t") else p(o)
+                for p, o, start in zip(self._envs()[:n], batch, starts, strict=True)
+            ],
+            dtype=np.int64,
+        )
+        return (actions[0] if single else actions), True
+
+    def _envs(self) -> list:
+        if "_env_policies" not in self.__dict__:
+            self._env_policies = []
+        return [self, *self._env_policies]
+
+    def _fork(self):
+        """A copy for another env: the same network and rule, its own episode state."""
+        other = copy.copy(self)
+        for name in ("t", "previous_action", "_obs", "_env_policies"):
+            other.__dict__.pop(name, None)
+        other._new_episode_state()
+        return other
+
+    def _new_episode_state(self) -> None:
+        """Give a fork its own per-episode buffers (the window, for a network)."""
 
     # subclasses
     def _start(self, obs: np.ndarray) -> None:
@@ -117,6 +154,9 @@ class GreedyPolicy(Policy):
 
     def _push(self, obs):
         self.history.push(obs)
+
+    def _new_episode_state(self) -> None:
+        self.history = History(self.history.window.shape[0], self.net.obs_dim)
 
     @torch.no_grad()
     def q_values(self, obs: np.ndarray | None = None) -> np.ndarray:
@@ -149,3 +189,67 @@ class HeadingRule(Policy):
     def _decide(self) -> int:
         phi = float(self._obs[-2])  # the observation ends with heading, distance
         return int(min(4, max(0, 2 - round(phi / (math.pi / 8)))))
+
+
+class ClearanceRule(HeadingRule):
+    """The LiDAR reference: the heading rule, unless an obstacle is in the robot's path; then
+    the hardest turn toward the freer side. Not learned. Written from the robot's geometry
+    and the collision rule before any run it is compared with, never tuned on evaluation
+    cases (constants in ``clearance_constants``).
+
+    In the path: a beam within 90 deg of ahead whose hit point (range r at angle theta from
+    the heading) lies in the strip ahead, ``r cos(theta) < clearance`` and
+    ``|r sin(theta)| < half_width``. The freer side: left (0 < theta < 90 deg) or right,
+    whichever has the larger mean range over its beams (left on a tie). With the path free,
+    the heading rule's turn is taken only toward a side with no beam closer than the
+    clearance; else the robot goes straight (so that it does not turn back into what it just
+    avoided). ``beam_angles`` are the task's beam directions (``repro.env.BEAM_ANGLES``).
+    """
+
+    def __init__(self, beam_angles, action_skip: int = 1, clearance=None, half_width=None):
+        super().__init__(action_skip)
+        defaults = clearance_constants()
+        self.clearance = defaults["clearance"] if clearance is None else float(clearance)
+        self.half_width = defaults["half_width"] if half_width is None else float(half_width)
+        theta = np.arctan2(np.sin(beam_angles), np.cos(beam_angles))  # (-pi, pi], 0 = ahead
+        self._ahead = np.abs(theta) < math.pi / 2
+        self._cos, self._sin = np.cos(theta), np.sin(theta)
+        self._left = self._ahead & (theta > 0)
+        self._right = self._ahead & (theta < 0)
+        self._n = len(theta)
+
+    def blocked(self) -> bool:
+        r = self._obs[: self._n].astype(np.float64)
+        in_strip = (r * self._cos < self.clearance) & (np.abs(r * self._sin) < self.half_width)
+        return bool((in_strip & self._ahead).any())
+
+    def _decide(self) -> int:
+        r = self._obs[: self._n]
+        if self.blocked():
+            left, right = float(r[self._left].mean()), float(r[self._right].mean())
+            return 0 if left >= right else 4  # +1.5 rad/s (left) or -1.5 rad/s (right)
+        action = super()._decide()
+        near = r < self.clearance
+        if (action < 2 and (near & self._left).any()) or (
+            action > 2 and (near & self._right).any()
+        ):
+            return 2  # straight: no turn toward a side with an obstacle within the clearance
+        return action
+
+
+def clearance_constants() -> dict[str, float]:
+    """The clearance rule's constants, each from the robot or the task, not from results.
+
+    half_width: the collision range (0.13 m: a scan reading below it is a collision), which
+    exceeds the robot's half width. clearance: that range, plus the radius of the hardest
+    turn at the constant speed (0.15 m/s / 1.5 rad/s = 0.10 m: how far ahead the turn still
+    carries the robot), plus the travel of two control steps (2 x 0.2 s x 0.15 m/s = 0.06 m:
+    the step the command waits for under latency and the step it lasts): 0.29 m.
+    """
+    from repro.env.navigation import ANGULAR_VELOCITIES, LINEAR_VELOCITY
+    from repro.schema import CONTROL_TIMESTEP, TASK_DEFAULTS
+
+    collision = TASK_DEFAULTS["collision_range"]
+    turn_radius = LINEAR_VELOCITY / max(ANGULAR_VELOCITIES)
+    travel = 2 * CONTROL_TIMESTEP * LINEAR_VELOCITY
+    return {"half_width": collision, "clearance": collision + turn_radius + travel}

@@ -129,8 +129,9 @@ class FlatObservation(gymnasium.ObservationWrapper):
     def __init__(self, env, dm_env):
         super().__init__(env)
         self.dm_env = dm_env
-        # shimmy sets render_fps from control_timestep in ms (200): the LiDAR rate is 5 Hz.
-        self.metadata = {**env.metadata, "render_fps": round(1 / CONTROL_TIMESTEP)}
+        # shimmy advertises every dm_control render mode and render_fps from the control
+        # timestep in ms (200); what works here is rgb_array, at the LiDAR's 5 Hz.
+        self.metadata = {**env.metadata, **FlatObservation.metadata}
         low = np.array([LIDAR_MIN_RANGE] * NUM_BEAMS + [-np.pi, 0.0], dtype=np.float32)
         high = np.array(
             [LIDAR_MAX_RANGE] * NUM_BEAMS + [np.pi, MAX_GOAL_DISTANCE], dtype=np.float32
@@ -176,6 +177,15 @@ def make_gym(
     """
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
+    from repro.record import has_display
+
+    if render_mode == "human" and not has_display():
+        # shimmy opens a glfw window on the first step, which aborts the interpreter without
+        # a display (rc 134): refuse it here, with what to do instead.
+        raise ValueError(
+            "render_mode='human' needs a display (neither DISPLAY nor WAYLAND_DISPLAY is "
+            "set); use render_mode='rgb_array', or `python -m repro record` for a video"
+        )
     dm_env = load(stage=stage, seed=seed, time_limit=time_limit, profile=profile, **options)
     env = DmControlCompatibilityV0(
         dm_env,
@@ -185,8 +195,4 @@ def make_gym(
     return FlatObservation(env, dm_env)
 
 
-GYM_IDS = {stage: f"repro/NavStage{stage}-v0" for stage in STAGES}
-"""gymnasium ids registered on import: `gymnasium.make(GYM_IDS[1], profile="ros_gazebo")`."""
-for _stage, _id in GYM_IDS.items():
-    if _id not in gymnasium.registry:  # importlib.reload must not warn
-        gymnasium.register(id=_id, entry_point="repro.env:make_gym", kwargs={"stage": _stage})
+from repro import GYM_IDS  # noqa: E402 (registered by `import repro`, which this implies)

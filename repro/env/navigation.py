@@ -39,6 +39,7 @@ from repro.schema import (
     TASK_DEFAULTS,
     TIME_LIMIT,
     resolve_env_profile,
+    time_limit_problem,
 )
 
 _XML_PATH = os.path.join(os.path.dirname(__file__), "turtlebot3.xml")
@@ -180,6 +181,8 @@ def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **o
       seed: seed or `np.random.RandomState` of the task (goals, LiDAR noise, latency jitter).
       time_limit: episode length in simulated seconds (50 s = 250 LiDAR ticks); ends with
         discount 1 unless the last step collides.
+      decision_limit (option): also end the episode so, after this many agent steps (None:
+        no such limit; the ROBOTIS example's 501).
       profile: "ideal" (the synchronous task, the default) or "ros_gazebo" (the ROS-Gazebo
         loop of the paper); it only sets the defaults of `PROFILE_OPTIONS`.
       **options: task options (`DEFAULT_TASK_OPTIONS`: lidar_noise, collision_penalty,
@@ -191,13 +194,16 @@ def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **o
       ValueError: on an unknown stage, profile, option or option value.
     """
     _check_stage(stage)
+    if problem := time_limit_problem(time_limit):
+        raise ValueError(problem)
+    decision_limit = options.pop("decision_limit", None)
     profile_options = resolve_env_profile(
         profile, **{k: options.pop(k) for k in PROFILE_OPTIONS if k in options}
     )
     task_options = _check_task_options(options)
     physics = Physics.from_xml_string(get_model_xml(stage, profile_options["beam_layout"]))
     task = Navigation(stage=stage, random=seed, **task_options, **profile_options)
-    return NavigationEnvironment(physics, task, time_limit=time_limit)
+    return NavigationEnvironment(physics, task, time_limit, decision_limit)
 
 
 def walls(seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **options):
@@ -221,11 +227,19 @@ class NavigationEnvironment(control.Environment):
 
     One `step` spans one tick (0.2 s) in the ideal task and more under compute latency
     (`Navigation.advance`). The episode is truncated (discount 1) at the first step whose
-    scan tick reaches ``time_limit / CONTROL_TIMESTEP``; a collision gives discount 0 always.
+    scan tick reaches ``time_limit / CONTROL_TIMESTEP``, or whose agent step count reaches
+    ``decision_limit`` when one is set; a collision gives discount 0 always.
     """
 
-    def __init__(self, physics, task, time_limit=DEFAULT_TIME_LIMIT):
+    def __init__(self, physics, task, time_limit=DEFAULT_TIME_LIMIT, decision_limit=None):
         super().__init__(physics, task, time_limit=time_limit, control_timestep=CONTROL_TIMESTEP)
+        if decision_limit is not None and (
+            isinstance(decision_limit, bool)
+            or not isinstance(decision_limit, int)
+            or decision_limit < 1
+        ):
+            raise ValueError(f"decision_limit must be an integer >= 1, got {decision_limit!r}.")
+        self._decision_limit = decision_limit
         self._ticks = 0
 
     @property
@@ -275,7 +289,10 @@ class NavigationEnvironment(control.Environment):
         self._step_count += 1
         self._ticks += span
         discount = task.get_termination(physics)
-        if discount is None and self._ticks >= self._step_limit:
+        if discount is None and (
+            self._ticks >= self._step_limit
+            or (self._decision_limit is not None and self._step_count >= self._decision_limit)
+        ):
             discount = 1.0
         if discount is not None:
             self._reset_next_step = True

@@ -12,10 +12,21 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from repro.artifacts import atomic_write_text
-from repro.report import conditions, mechanism, regimes, screen, stats, sweep, training
+from repro.report import (
+    conditions,
+    gifs,
+    mechanism,
+    regimes,
+    robotis,
+    screen,
+    stats,
+    sweep,
+    training,
+)
 from repro.report.claims import (
     attribution_markdown,
     attribution_table,
@@ -23,7 +34,7 @@ from repro.report.claims import (
     claims_table,
 )
 from repro.report.data import Dataset, load
-from repro.report.figures import make_figures, write_figure
+from repro.report.figures import figure_paths, make_figures, write_figure
 from repro.report.tables import (
     csv_text,
     per_seed_eval,
@@ -35,7 +46,7 @@ from repro.report.tables import (
 __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
-NOT_REGIMES = ("runs", "conditions", "supplementary", "screen")
+NOT_REGIMES = ("runs", "conditions", "supplementary", "screen", robotis.DIR)
 
 # In each output directory, the files the last ``make_all`` wrote there (relative paths, one
 # a line). An output listed there that a call does not write again is stale (its data left)
@@ -84,7 +95,9 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
     try:
         for final in finals:
             final.parent.mkdir(parents=True, exist_ok=True)
-            staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-")))
+            _remove_abandoned_staging(final)
+            prefix = f".{final.name}.tmp-{os.getpid()}-"
+            staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=prefix)))
         warnings = _make_all(data_dir, staged[0], staged[1])
         written = set()
         for tmp, final in zip(staged, finals, strict=True):
@@ -100,6 +113,33 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
         for tmp in staged:
             shutil.rmtree(tmp, ignore_errors=True)
     return warnings
+
+
+ABANDONED_AFTER_S = 24 * 3600  # a staging directory without its writer's PID (older code)
+
+
+def _remove_abandoned_staging(final: Path) -> None:
+    """Remove the staging directories of ``final`` left by a killed run (SIGKILL skips the
+    cleanup): those whose writer (the PID in their name) is gone, and nameless ones older
+    than a day; a staging directory of a figures run still going is left alone."""
+    for tmp in final.parent.glob(f".{final.name}.tmp-*"):
+        pid = tmp.name.removeprefix(f".{final.name}.tmp-").split("-")[0]
+        if pid.isdigit():
+            abandoned = not _alive(int(pid))
+        else:
+            abandoned = time.time() - tmp.stat().st_mtime > ABANDONED_AFTER_S
+        if abandoned and tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
 
 
 def _remove_stale(final: Path, written: set[Path]) -> None:
@@ -166,9 +206,11 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         atomic_write_text(
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
-    make_figures(ds, table, per_seed, Path(figures_dir), references)
+    make_figures(ds, table, per_seed, Path(figures_dir), references, regimes.regime_title(name))
     if screen.has_screen(data_dir):
         screen.write_screen(data_dir, tables_dir, atomic_write_text)
+    if robotis.has_robotis_screen(data_dir):
+        robotis.write(data_dir, tables_dir, atomic_write_text)
     if conditions.has_conditions(data_dir) and len(seeds := conditions.per_seed(data_dir)):
         # (a sweep writes its conditions.json before its first evaluation)
         ctable = conditions.conditions_table(data_dir, seeds)
@@ -183,8 +225,8 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
                 tables_dir / "skip_latency.md", mechanism.skip_latency_markdown(means, slopes)
             )
         write_figure(
-            lambda: conditions.conditions_figure(data_dir, ctable, seeds),
-            Path(figures_dir) / "conditions.png",
+            lambda: conditions.conditions_figure(data_dir, ctable),
+            *figure_paths(figures_dir, "conditions"),
         )
     # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
     # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
@@ -195,7 +237,15 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         warnings += [f"{sub.name}: {w}" for w in sub_warnings]
     if top:
         atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
-        write_figure(lambda: regimes.regimes_figure(collected), Path(figures_dir) / "regimes.png")
+        atomic_write_text(tables_dir / "headline.md", regimes.headline_markdown(collected))
+        # The README's GIF captions, from the evaluation rows the GIFs show.
+        if rows := gifs.case_rows(ds):
+            atomic_write_text(
+                Path(figures_dir) / "gifs" / gifs.CAPTIONS, gifs.captions_markdown(rows)
+            )
+        write_figure(
+            lambda: regimes.regimes_figure(collected), *figure_paths(figures_dir, "regimes")
+        )
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
     for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +57,15 @@ def has_conditions(data_dir: str | Path) -> bool:
 def condition_list(data_dir: str | Path) -> list[dict]:
     path = Path(data_dir) / "conditions" / "conditions.json"
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as e:
+        found = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as e:
         raise CorruptFileError(f"{path}: unreadable ({e})") from e
+    named = isinstance(found, list) and all(
+        isinstance(c, dict) and isinstance(c.get("name"), str) for c in found
+    )
+    if not named:
+        raise CorruptFileError(f"{path}: not a list of conditions (objects with a name)")
+    return found
 
 
 def method_key(source: str, method: str) -> str:
@@ -101,6 +108,7 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
         if only is not None and cond["name"] != only:
             continue
         for f in sorted((root / cond["name"]).glob("*/*/seed*/eval_*.csv")):
+            _check_against_spec(f)
             ev = read_csv_checked(f, EVAL_COLUMNS)
             seed_dir, method_dir, source_dir = f.parent, f.parent.parent, f.parent.parent.parent
             ok = ev["success"].to_numpy(dtype=float) == 1
@@ -119,6 +127,24 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows, columns=PER_SEED_COLUMNS)  # columns even with no evaluation yet
+
+
+def _check_against_spec(csv: Path) -> None:
+    """A cached evaluation is used only if it is the file its spec describes (one without a
+    spec, a kill between its two writes, is as computed: the sweep writes the CSV first)."""
+    from repro.conditions import csv_problem
+
+    meta = csv.with_suffix(".json")
+    if not meta.exists():
+        return
+    try:
+        spec = json.loads(meta.read_text())
+    except (OSError, ValueError) as e:
+        raise CorruptFileError(f"{meta}: unreadable spec ({e}); rerun repro conditions") from e
+    if not isinstance(spec, dict):
+        raise CorruptFileError(f"{meta}: not a spec object; rerun repro conditions")
+    if problem := csv_problem(csv, spec):
+        raise CorruptFileError(f"{csv}: {problem}; rerun repro conditions")
 
 
 def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
@@ -198,8 +224,8 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
         "Every policy is evaluated on the Table IV cases (100 fixed goals from the evaluation "
         "seed; random start poses only where named) under each condition; trained runs at their "
         "last checkpoint, mean over seeds (the heading rule is one deterministic policy). The "
-        "list of conditions was fixed before any result in the ROS-Gazebo profile was seen "
-        "(issue 11). `make conditions` writes this file.",
+        "list of conditions was fixed before any result in the ROS-Gazebo profile was seen. "
+        "`make conditions` writes this file.",
         "",
     ]
     weak = [
@@ -236,43 +262,97 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def conditions_figure(data_dir: str | Path, table: pd.DataFrame, seeds: pd.DataFrame):
+# What each leave-one-out condition switches back to the ideal task (readable row labels).
+_ELEMENT_WORDS = {
+    "latency": "compute latency",
+    "latency_jitter": "latency jitter",
+    "beam_layout": "Gazebo's beam layout",
+    "near_range": "no return below 0.12 m",
+    "collision_rule": "ROBOTIS's collision rule",
+    "wheel_acceleration": "wheel acceleration limit",
+    "odometry": "30 Hz rounded odometry",
+    "stop_on_goal": "stop after each goal",
+}
+
+
+def condition_label(name: str) -> str:
+    """A condition's name as a reader says it (``ros_gazebo_without_beam_layout`` -> "paper's
+    loop except Gazebo's beam layout"); an unknown name stays as it is."""
+    loops = {"ideal": "ideal task", "ros_gazebo": "paper's loop"}
+    if name in loops:
+        return loops[name] + (" (C = 0.15 ± 0.05 s)" if name == "ros_gazebo" else "")
+    if name == "ideal_random_start":
+        return "ideal task, random start poses"
+    if m := re.fullmatch(r"ros_gazebo_C([0-9.]+)", name):
+        return f"paper's loop, C = {m.group(1)} s, no jitter"
+    if (m := re.fullmatch(r"ros_gazebo_without_(\w+)", name)) and m.group(1) in _ELEMENT_WORDS:
+        return f"paper's loop except {_ELEMENT_WORDS[m.group(1)]}"
+    if m := re.fullmatch(r"(ideal|ros_gazebo)_stage(\d)", name):
+        cylinders = "static" if m.group(2) == "2" else "moving"
+        return f"{loops[m.group(1)]}, stage {m.group(2)} ({cylinders} cylinders)"
+    return name
+
+
+def _policy_style(method: str) -> dict:
+    """Colour and marker: the heading rules in black/grey squares, runs in their method's
+    colour (the same method has the same colour in every panel)."""
+    from repro.report.figures import method_color
+
+    bare = split_key(method)[1]
+    if method in BASELINES:
+        return {"color": "black" if method == "heading_rule" else "0.55", "marker": "s"}
+    return {"color": method_color(bare), "marker": "o"}
+
+
+def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
+    """One panel per training regime, one row per condition: each policy's mean success rate
+    over seeds (marker) with its 95% bootstrap CI over seeds (bar); one legend for all."""
     import matplotlib.pyplot as plt
 
-    from repro.report.figures import method_color
+    from repro.report.regimes import regime_title
 
     conds = [c["name"] for c in condition_list(data_dir)]
     groups = source_groups(sorted(table["method"].unique(), key=_method_order))
     fig, axes = plt.subplots(
-        1, len(groups), figsize=(4.2 * len(groups) + 2.8, 0.32 * len(conds) + 1.8),
+        1, len(groups), figsize=(3.6 * len(groups) + 2.6, 0.42 * len(conds) + 2.4),
         sharey=True, squeeze=False, layout="constrained",
     )  # fmt: skip
+    legend = {}
     for ax, (source, methods) in zip(axes[0], groups, strict=True):
         width = 0.8 / max(1, len(methods))
         for j, m in enumerate(methods):
-            bare = split_key(m)[1]
-            color = (
-                "black" if m == "heading_rule" else "0.5" if m in BASELINES else method_color(bare)
+            style = _policy_style(m)
+            rows = table[table["method"] == m].set_index("condition")
+            at = [i for i, c in enumerate(conds) if c in rows.index]
+            if not at:
+                continue
+            r = rows.loc[[conds[i] for i in at]]
+            y = np.array(at) + (j - (len(methods) - 1) / 2) * width
+            x = r["success_rate"].to_numpy(dtype=float)
+            err = np.nan_to_num(
+                np.vstack([x - r["success_rate_ci_low"], r["success_rate_ci_high"] - x]), nan=0.0
             )
-            marker = "s" if m in BASELINES else "o"
-            for i, c in enumerate(conds):
-                y = i + (j - (len(methods) - 1) / 2) * width
-                sel = table[(table["condition"] == c) & (table["method"] == m)]
-                if sel.empty:
-                    continue
-                s = seeds[(seeds["condition"] == c) & (seeds["method"] == m)]
-                ax.scatter(s["success_rate"], [y] * len(s), s=8, color=color, alpha=0.45, lw=0)
-                ax.scatter(
-                    sel["success_rate"], [y], s=36, color=color, marker=marker,
-                    label=method_label(bare) if i == 0 else None, edgecolor="white", lw=0.5,
-                )  # fmt: skip
-        ax.set_yticks(range(len(conds)), conds, fontsize=8)
+            h = ax.errorbar(
+                x, y, xerr=err, ls="none", elinewidth=1, capsize=0, ms=4.5,
+                mec="white", mew=0.4, **style,
+            )  # fmt: skip
+            legend.setdefault(method_label(split_key(m)[1]), h)
+        ax.set_yticks(range(len(conds)), [condition_label(c) for c in conds], fontsize=8)
+        for i in range(1, len(conds)):  # rows apart, so each policy's row reads as one
+            ax.axhline(i - 0.5, color="0.92", lw=0.6, zorder=0)
         ax.set_xlim(-0.03, 1.03)
-        ax.axvline(WEAK_RULE, color="0.8", lw=0.8, ls="--", zorder=0)
-        ax.set_xlabel("success rate (dots: seeds, marker: mean)", fontsize=8)
-        ax.set_title(source_title(source).replace("`", ""), fontsize=9)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), fontsize=7, ncol=2)
-    axes[0][0].invert_yaxis()
-    fig.suptitle("Conditions sweep (evaluation only): success rate per condition, 100 fixed cases",
-                 fontsize=10)  # fmt: skip
+        ax.axvline(WEAK_RULE, color="0.6", lw=0.8, ls="--", zorder=0)
+        ax.set_xlabel("evaluation success rate", fontsize=8)
+        name = "ideal" if source == "runs" else source
+        ax.set_title(f"trained in the {regime_title(name)}", fontsize=9)
+    axes[0][0].set_ylim(len(conds) - 0.5, -0.5)  # the first condition on top
+    fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncol=3, fontsize=8)
+    fig.suptitle(
+        "Conditions sweep (evaluation only): success rate on 100 fixed cases per condition; "
+        "trained runs at their last checkpoint\n"
+        "marker: mean over seeds, bar: 95% bootstrap CI over seeds; dashed line: "
+        f"{WEAK_RULE:.0%} success, below which conditions.md counts the heading rule as failing; "
+        "'except X': the paper's loop with X as in the ideal task",
+        fontsize=9,
+    )
     return fig

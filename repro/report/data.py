@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from repro.artifacts import MANIFEST, CorruptFileError, csv_rows, verify_run
+from repro.artifacts import MANIFEST, CorruptFileError, check_place, csv_rows, verify_run
 from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS, PATH_COLUMNS, method_sort_key
 
 _SEED_DIR = re.compile(r"^seed(\d+)$")
@@ -32,6 +32,11 @@ def read_csv_checked(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise CorruptFileError(f"{path}: missing columns {', '.join(missing)}")
+    # Every column of the schema is numeric: a stray word ("yes") would only fail later,
+    # inside a mean, with a traceback.
+    words = [c for c in columns if len(frame) and not pd.api.types.is_numeric_dtype(frame[c])]
+    if words:
+        raise CorruptFileError(f"{path}: non-numeric values in column(s) {', '.join(words)}")
     return frame
 
 
@@ -79,6 +84,35 @@ class Dataset:
         return {int(task.get("stage", 1)) for task in tasks}
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+# grid.json's fields (``repro.grid.write_spec``) and the type of their items.
+GRID_LISTS = {"methods": str, "seeds": int, "checkpoints": int}
+
+
+def _grid_problem(grid) -> str | None:
+    """Why a parsed grid.json is not a grid spec, or None."""
+    if not isinstance(grid, dict):
+        return f"not a JSON object of the grid's spec, got {type(grid).__name__}"
+    for key, kind in GRID_LISTS.items():
+        values = grid.get(key) or []
+        ok = isinstance(values, list) and all(
+            isinstance(v, kind) and not isinstance(v, bool) for v in values
+        )
+        if not ok:
+            return f"{key!r} must be a list of {kind.__name__}s, got {values!r}"[:200]
+    if grid.get("episodes") is not None and not _is_int(grid["episodes"]):
+        return f"'episodes' must be an integer, got {grid['episodes']!r}"
+    per_method = grid.get("method_seeds", {})
+    if not isinstance(per_method, dict) or not all(
+        isinstance(v, list) and all(_is_int(s) for s in v) for v in per_method.values()
+    ):
+        return f"'method_seeds' must map methods to lists of seeds, got {per_method!r}"[:200]
+    return None
+
+
 def _recorded_config(run_dir: Path) -> dict | None:
     path = run_dir / "config.json"
     if not path.exists():
@@ -103,19 +137,17 @@ def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run
         manifest = verify_run(run_dir)  # raises CorruptFileError naming the file that differs
         listed = set(manifest.get("files", {}))
         recorded = manifest.get("config") or recorded
-        for key, value in (("method", method), ("seed", seed)):
-            if key in manifest and manifest[key] != value:
-                raise CorruptFileError(
-                    f"{run_dir / MANIFEST}: {key} {manifest[key]!r} does not match its "
-                    f"directory runs/{method}/seed{seed}"
-                )
+        check_place(run_dir, manifest, run_dir / MANIFEST)
     if recorded is not None and recorded.get("method", method) != method:
         raise CorruptFileError(
             f"{run_dir}: a run of {recorded.get('method')!r} in the directory of {method!r}"
         )
     own = None
-    if isinstance(recorded, dict) and isinstance(recorded.get("checkpoints"), list):
-        own = {int(c) for c in recorded["checkpoints"]}
+    if isinstance(recorded, dict) and "checkpoints" in recorded:
+        cps = recorded["checkpoints"]
+        if not (isinstance(cps, list) and all(_is_int(c) for c in cps)):
+            raise CorruptFileError(f"{run_dir}: the run's checkpoints are not integers: {cps!r}")
+        own = set(cps)
     ep_file = run_dir / "episodes.csv"
     episodes = read_csv_checked(ep_file, EPISODE_COLUMNS) if ep_file.exists() else None
     if episodes is not None:
@@ -154,8 +186,10 @@ def load(data_dir: str | Path) -> Dataset:
     if grid_file.exists():
         try:
             grid = json.loads(grid_file.read_text())
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:
             raise CorruptFileError(f"{grid_file}: unreadable ({e})") from e
+        if problem := _grid_problem(grid):
+            raise CorruptFileError(f"{grid_file}: {problem}")
     if not runs_dir.is_dir():
         raise FileNotFoundError(f"{runs_dir}: no runs directory")
 
@@ -181,8 +215,9 @@ def load(data_dir: str | Path) -> Dataset:
         checkpoints |= set(run.evals)
     episodes = grid.get("episodes")
 
+    per_method = grid.get("method_seeds") or {}
     for method in exp_methods:
-        for seed in exp_seeds:
+        for seed in per_method.get(method, exp_seeds):
             if (method, seed) not in runs:
                 warnings.append(f"missing run: runs/{method}/seed{seed} (not drawn)")
     for key in sorted(runs, key=lambda k: (method_sort_key(k[0]), k[1])):

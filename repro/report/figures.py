@@ -28,10 +28,12 @@ from repro.schema import (  # noqa: E402
     FIGURE_PANEL_ORDER,
     PAPER_METHODS,
     START_POSE,
+    TASK_DEFAULTS,
     method_label,
 )
 
 TRAJECTORY_CASES = 20
+GOAL_RADIUS = TASK_DEFAULTS["goal_radius"]
 MAX_WINDOW = 50
 
 _COLORS = {"dqn": "tab:blue", "dqn_gru": "tab:orange", "dqn_gru_skip": "tab:green"}
@@ -110,7 +112,15 @@ def mean_band(matrix: pd.DataFrame, confidence: float = 0.95):
     return mean, mean - half, mean + half, n
 
 
-def curve_figure(ds: Dataset, column: str, ylabel: str, title: str, methods=None):
+def titled(title: str, regime: str | None) -> str:
+    """``title`` with the training regime it shows (every regime draws the same figures, so
+    the file alone must say which one it is)."""
+    return title if regime is None else f"{title} — {regime}"
+
+
+def curve_figure(
+    ds: Dataset, column: str, ylabel: str, title: str, methods=None, regime: str | None = None
+):
     methods = panel_methods(ds) if methods is None else methods
     n_max = max((len(r.episodes) for r in ds.runs.values() if r.episodes is not None), default=0)
     window = smoothing_window(n_max)
@@ -142,17 +152,24 @@ def curve_figure(ds: Dataset, column: str, ylabel: str, title: str, methods=None
         ax.legend(loc="best", fontsize=8)
     axes[0][0].set_ylabel(f"{ylabel}\n(trailing moving average, {window} episodes)")
     fig.suptitle(
-        f"{title}; band: per-episode 95% Student-t interval over seeds of the smoothed curves",
+        f"{titled(title, regime)}\nband: per-episode 95% Student-t interval over seeds of "
+        "the smoothed curves",
         fontsize=10,
     )
     return fig
 
 
-def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, references=None):
+def success_figure(
+    ds: Dataset,
+    table: pd.DataFrame,
+    per_seed: pd.DataFrame,
+    references=None,
+    regime: str | None = None,
+):
     """Success rate and time to goal vs training episodes: mean over seeds with 95% bootstrap
     CI bars, per-seed dots, the paper's Table IV values (dashed, hollow markers), and the
     heading rule's values as horizontal reference lines (``references``, not learned)."""
-    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 5.0), layout="constrained")
     for r in [] if references is None else references.itertuples(index=False):
         style = {"color": "0.25", "lw": 1, "ls": ":" if "skip" in r.method else "-."}
         ax_s.axhline(100 * r.success_rate, label=method_label(r.method), **style)
@@ -204,13 +221,16 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, ref
                 label=f"{method_label(method)} (ours)",
             )
             if len(ps):
+                # Seeds: solid dots with a white rim, visible on top of the mean's line.
                 ax.scatter(
                     ps["episodes"].to_numpy(dtype=float) + off,
                     ps[col].to_numpy(dtype=float) * scale,
-                    s=8,
+                    s=16,
                     color=color,
-                    alpha=0.4,
-                    lw=0,
+                    alpha=0.75,
+                    edgecolor="white",
+                    lw=0.4,
+                    zorder=3,
                 )
             py = rows[paper].to_numpy(dtype=float) * scale
             if np.isfinite(py).any():
@@ -234,9 +254,12 @@ def success_figure(ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, ref
             ax.set_xticks(ds.checkpoints)
         ax.grid(alpha=0.3)
         ax.set_title(t, fontsize=10)
-    ax_s.legend(fontsize=7, loc="best")
+    # Below the axes, so that no entry hides a curve (the paper's dashed lines sit anywhere).
+    handles, labels = ax_s.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=7)
     fig.suptitle(
-        "Mean over seeds, 95% percentile bootstrap CI over seeds (bars), seeds (dots)",
+        titled("Evaluation after training", regime)
+        + ": mean over seeds with 95% percentile bootstrap CI over seeds (bars), seeds (dots)",
         fontsize=10,
     )
     return fig
@@ -273,7 +296,7 @@ def _draw_obstacles(ax, stages: set[int]) -> list:
     return handles
 
 
-def trajectory_figure(ds: Dataset):
+def trajectory_figure(ds: Dataset, regime: str | None = None):
     methods = [m for m in panel_methods(ds) if m in ds.methods or m in PAPER_METHODS]
     last = max(ds.checkpoints) if ds.checkpoints else None
     stages = ds.stages
@@ -322,11 +345,24 @@ def trajectory_figure(ds: Dataset):
                     if row["collided"] == 1
                     else "failed, no collision"
                 )
+                # The goal counts as reached within its radius: a successful path ends
+                # on this circle, not at the marker.
+                ax.add_patch(
+                    Circle(
+                        (row["goal_x"], row["goal_y"]),
+                        GOAL_RADIUS,
+                        fill=False,
+                        lw=0.8,
+                        ls="--",
+                        color=colors[kind],
+                        zorder=4,
+                    )
+                )
                 ax.plot(
                     row["goal_x"],
                     row["goal_y"],
                     marker="X",
-                    ms=7,
+                    ms=6,
                     color=colors[kind],
                     mec="black",
                     mew=0.5,
@@ -343,65 +379,81 @@ def trajectory_figure(ds: Dataset):
     handles = [Line2D([], [], color=c, lw=1.5, label=k) for k, c in colors.items()]
     handles += [
         Line2D([], [], ls="", marker="X", color="0.5", mec="black", label="goal"),
+        Line2D([], [], ls="--", lw=0.8, color="0.5", label=f"goal radius ({GOAL_RADIUS:g} m)"),
         Line2D([], [], ls="", marker="*", ms=12, color="black", label="start (0, 0)"),
         *obstacle_handles,
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
     fig.suptitle(
-        f"Evaluation trajectories (first {TRAJECTORY_CASES} cases), "
-        f"arena walls at ±{ARENA_HALF_WIDTH} m",
+        titled(
+            f"Evaluation trajectories (first {TRAJECTORY_CASES} cases, arena walls at "
+            f"±{ARENA_HALF_WIDTH} m)",
+            regime,
+        ),
         fontsize=10,
     )
     return fig
 
 
+# Every figure is written as a PNG (to look at) and a vector PDF (to print or zoom).
+FORMATS = ("png", "pdf")
+
+
+def figure_paths(directory: Path, name: str) -> list[Path]:
+    return [Path(directory) / f"{name}.{fmt}" for fmt in FORMATS]
+
+
 def make_figures(
-    ds: Dataset, table: pd.DataFrame, per_seed: pd.DataFrame, figures_dir: Path, references=None
+    ds: Dataset,
+    table: pd.DataFrame,
+    per_seed: pd.DataFrame,
+    figures_dir: Path,
+    references=None,
+    regime: str | None = None,
 ) -> list[Path]:
-    figures_dir = Path(figures_dir)
-    written: list[Path] = []
+    """The grid's figures; ``regime`` (a title such as "paper's loop, stage 3") goes into
+    every title."""
+    maxq = "max Q (mean over the episode's steps)"
     jobs = [
         (
             "fig6_total_reward",
-            ("png", "pdf"),
             lambda: curve_figure(
-                ds, "total_reward", "total reward", "Fig. 6: total reward per episode"
+                ds, "total_reward", "total reward", "Fig. 6: total reward per episode", None, regime
             ),
         ),
         (
             "fig7_max_q",
-            ("png", "pdf"),
             lambda: curve_figure(
-                ds,
-                "mean_max_q",
-                "max Q (mean over the episode's steps)",
-                "Fig. 7: max Q-value per episode",
+                ds, "mean_max_q", maxq, "Fig. 7: max Q-value per episode", None, regime
             ),
         ),
-        ("success_rate", ("png",), lambda: success_figure(ds, table, per_seed, references)),
-        ("trajectories", ("png",), lambda: trajectory_figure(ds)),
+        ("success_rate", lambda: success_figure(ds, table, per_seed, references, regime)),
+        ("trajectories", lambda: trajectory_figure(ds, regime)),
     ]
     ablations = ablation_methods(ds)
     if ablations:  # their own figures, so that Fig. 6/7 keep the paper's layout
         for name, column, ylabel, fig in (
             ("fig6_total_reward", "total_reward", "total reward", "Fig. 6"),
-            ("fig7_max_q", "mean_max_q", "max Q (mean over the episode's steps)", "Fig. 7"),
+            ("fig7_max_q", "mean_max_q", maxq, "Fig. 7"),
         ):
             title = f"Ablations, not in the paper: {ylabel} per episode, as in {fig}"
             jobs.append(
                 (
                     f"{name}_ablations",
-                    ("png",),
-                    lambda c=column, y=ylabel, t=title: curve_figure(ds, c, y, t, ablations),
+                    lambda c=column, y=ylabel, t=title: curve_figure(
+                        ds, c, y, t, ablations, regime
+                    ),
                 )
             )
-    for name, fmts, build in jobs:
-        written += write_figure(build, *(figures_dir / f"{name}.{fmt}" for fmt in fmts))
+    written: list[Path] = []
+    for name, build in jobs:
+        written += write_figure(build, *figure_paths(figures_dir, name))
     return written
 
 
 __all__ = [
     "curve_figure",
+    "figure_paths",
     "make_figures",
     "mean_band",
     "smooth",

@@ -130,7 +130,7 @@ def screen_markdown(summary: pd.DataFrame, stage: int, why: str) -> str:
         "# Screen (exploratory): the paper's methods in the ROS-Gazebo loop on the obstacle stages",
         "",
         "Seeds 100-102, 500 episodes, success on the 100 Table IV cases of each stage. The "
-        "selection rule was fixed before the screen ran (issue 17; `repro/report/screen.py`). "
+        "selection rule was fixed before the screen ran (`repro/report/screen.py`). "
         "Exploratory: these runs are not part of any confirmatory test.",
         "",
         "Training columns, from `episodes.csv` (mean over the same seeds): the goals reached in "

@@ -1,7 +1,13 @@
-"""Seed-level statistics for the report: bootstrap CIs, Welch tests, Holm, effect sizes, power.
+"""Seed-level statistics for the report: intervals, tests, Holm, effect sizes, power.
 
 Every function takes per-seed values (one number per training seed): the seed, not the
 evaluation episode, is the unit of replication, so intervals and tests are over seeds.
+
+Declared before the stage-2 confirmatory grid has any run, for every verdict from then on:
+the primary test is the exact permutation test of the difference in means over seeds
+(``permutation_test``; all 252 splits of 5 vs 5 seeds, all 184,756 of 10 vs 10), two-sided;
+Welch's t-test is shown beside it. The interval of a mean over seeds is the t-interval
+(``t_interval``), whose coverage at n = 5 ``coverage`` measures by simulation.
 """
 
 from __future__ import annotations
@@ -13,8 +19,14 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import optimize, stats
 
+PRIMARY_TEST = "permutation"
+
 __all__ = [
+    "PRIMARY_TEST",
     "bootstrap_ci",
+    "coverage",
+    "permutation_test",
+    "t_interval",
     "cohens_d",
     "detectable_effect_size",
     "holm",
@@ -171,3 +183,60 @@ def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
         return math.nan
     diff = y[:, None] - x[None, :]
     return float(((diff > 0).sum() + 0.5 * (diff == 0).sum()) / diff.size)
+
+
+def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean over seeds (NaNs dropped): mean +- t_{n-1} s / sqrt(n).
+    (nan, nan) with fewer than 2 values; (v, v) when every value is v (a ceiling or floor
+    cell, which the report marks as such)."""
+    a = _clean(values)
+    if a.size < 2:
+        return (math.nan, math.nan)
+    if np.ptp(a) == 0:
+        return (float(a[0]), float(a[0]))
+    half = stats.t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size)
+    return (float(a.mean() - half), float(a.mean() + half))
+
+
+EXACT_SPLITS_MAX = 200_000
+
+
+def permutation_test(a: Sequence[float], b: Sequence[float], seed: int = 0) -> float:
+    """Two-sided permutation test of mean(a) - mean(b) over seeds: the fraction of the
+    splits of the pooled values into groups of len(a) and len(b) whose |difference of means|
+    is at least the observed one (a tolerance of 1e-12 counts ties). Exact, over every split,
+    up to ``EXACT_SPLITS_MAX`` splits (10 vs 10 seeds: 184,756); beyond, 100,000 random
+    splits from ``seed`` plus the observed one. nan with fewer than 2 values in a group."""
+    from itertools import combinations
+
+    x, y = _clean(a), _clean(b)
+    if x.size < 2 or y.size < 2:
+        return math.nan
+    pooled = np.concatenate([x, y])
+    n, k = pooled.size, x.size
+    observed = abs(x.mean() - y.mean())
+    total = pooled.sum()
+    if math.comb(n, k) <= EXACT_SPLITS_MAX:
+        index = np.array(list(combinations(range(n), k)))
+    else:
+        rng = np.random.default_rng(seed)
+        index = np.argsort(rng.random((100_000, n)), axis=1)[:, :k]
+    sums = pooled[index].sum(axis=1)
+    diffs = np.abs(sums / k - (total - sums) / (n - k))
+    hits = int((diffs >= observed - 1e-12).sum())
+    if math.comb(n, k) > EXACT_SPLITS_MAX:
+        return (hits + 1) / (len(index) + 1)
+    return hits / len(index)
+
+
+def coverage(
+    interval, sampler, true_mean: float, n: int, trials: int = 2000, seed: int = 0
+) -> float:
+    """The fraction of ``trials`` samples of ``n`` values (``sampler(rng, n)``) whose
+    ``interval(values)`` contains ``true_mean``: an interval's real coverage at this n."""
+    rng = np.random.default_rng(seed)
+    hits = 0
+    for _ in range(trials):
+        low, high = interval(sampler(rng, n))
+        hits += low <= true_mean <= high
+    return hits / trials
