@@ -269,8 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tensorboard",
         metavar="DIR",
-        help="also write each episode's scalars as TensorBoard logs under DIR/<method>/seed<k> "
-        "(after training, from episodes.csv; needs the optional tensorboard package)",
+        help="also write TensorBoard logs under DIR/<method>/seed<k>: each episode's scalars "
+        "and each evaluation, live while training (a run finished earlier: from its "
+        "episodes.csv); needs the optional tensorboard package",
     )
     _add_run_args(p)
 
@@ -609,7 +610,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def cmd_train(args) -> int:
     config = make_run_config(args.method, **_run_options(args))  # validate before heavy imports
-    if getattr(args, "tensorboard", None):
+    if args.tensorboard:
         from repro.tensorboard_log import check_available
 
         try:
@@ -628,16 +629,18 @@ def cmd_train(args) -> int:
         device=check_device(args.device),
         progress=not args.no_progress,
         force_restart=args.force_restart,
+        tensorboard=args.tensorboard,
     )
     for d in dirs:
         print(d)
     for d in dirs:
         print(training_summary(d))
-    if getattr(args, "tensorboard", None):
-        from repro.tensorboard_log import export_run
+    if args.tensorboard:
+        from repro.tensorboard_log import export_run, run_log_dir
 
-        for d in dirs:
-            print(f"TensorBoard logs: {export_run(d, args.tensorboard)}")
+        for d in dirs:  # a run that finished before this command wrote no live logs
+            logs = run_log_dir(args.tensorboard, d)
+            print(f"TensorBoard logs: {logs if logs.exists() else export_run(d, args.tensorboard)}")
     return 0
 
 

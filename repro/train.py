@@ -25,7 +25,8 @@ from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.agents.update import BACKENDS
 from repro.config import ConfigError, RunConfig
-from repro.evaluate import evaluate_model, make_cases
+from repro.evaluate import evaluate_model, make_cases, summarize
+from repro.schema import EPISODE_COLUMNS
 
 ENV_STREAM = 3  # SeedSequence stream of the training env (the agent's are 1 and 2)
 
@@ -70,6 +71,7 @@ def train(
     on_episode=None,
     update: str | None = None,
     force_restart: bool = False,
+    tensorboard: str | Path | None = None,
 ) -> list[Path]:
     """Train (or resume, or skip) ``config.method`` for ``seeds``; return the run dirs.
 
@@ -80,6 +82,8 @@ def train(
     records it, since the two round differently. Each run directory is locked
     (``runs.RunLock``) while it trains, and a run on disk of another config or numerics version
     raises ``runs.RunConflict`` unless ``force_restart`` (which moves it aside).
+    ``tensorboard``, a directory, also writes each episode's and evaluation's scalars there
+    live (``repro.tensorboard_log.LiveScalars``), for the runs that train now.
     """
     update = update or os.environ.get("REPRO_UPDATE", "autograd")
     if update not in BACKENDS:
@@ -106,14 +110,16 @@ def train(
             todo.append((s, d))
         if todo:
             with lifecycle.deferred():  # a stop signal waits for the next step boundary
-                _train(config, todo, device, progress, on_episode, update)
+                _train(config, todo, device, progress, on_episode, update, tensorboard)
     finally:
         for lock in locks:
             lock.release()
     return dirs
 
 
-def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -> None:
+def _train(
+    config: RunConfig, todo, device, progress, on_episode, update: str, tensorboard=None
+) -> None:
     """The loop of ``train`` for the runs ``todo`` [(seed, directory)], locked by the caller."""
     # 1-2: replay memories and Q-networks, one per seed.
     agent = DQNAgent(
@@ -122,6 +128,11 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
     cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
     batch = [_start_run(config, agent, k, seed, d, cases) for k, (seed, d) in enumerate(todo)]
     bar = _progress_bar(config, batch, progress)
+    scalars = None
+    if tensorboard is not None:
+        from repro.tensorboard_log import LiveScalars
+
+        scalars = LiveScalars(tensorboard, [d for _, d in todo])
     start = time.perf_counter()
     failures: list[str] = []
 
@@ -158,7 +169,11 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
                 if k in leaving:
                     continue
                 run = batch[k]
-                _end_episode(run, agent, k, config, cases, start)
+                evaluation = _end_episode(run, agent, k, config, cases, start)
+                if scalars is not None:
+                    scalars.episode(run.dir, dict(zip(EPISODE_COLUMNS, run.rows[-1], strict=True)))
+                    if evaluation is not None:
+                        scalars.evaluation(run.dir, run.episode, summarize(evaluation))
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(_recent(batch), refresh=False)
@@ -183,6 +198,8 @@ def _train(config: RunConfig, todo, device, progress, on_episode, update: str) -
     finally:
         if bar is not None:
             bar.close()
+        if scalars is not None:
+            scalars.close()
     if failures:
         raise NonFiniteError("; ".join(failures))
 
@@ -223,8 +240,9 @@ def _recompute_lost_evaluations(run: SeedRun, config: RunConfig, cases, device: 
         run.written.update(runs.write_evaluation(run.dir, episode, results, paths))
 
 
-def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases, start) -> None:
-    """Log the episode, decay epsilon; checkpoint + evaluate, snapshot when due."""
+def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases, start):
+    """Log the episode, decay epsilon; checkpoint + evaluate, snapshot when due. Returns the
+    evaluation's per-case results when one was made, else None."""
     task = run.env.task
     run.rows.append(
         (
@@ -242,6 +260,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     run.timing.append((run.episode, run.wall_offset + time.perf_counter() - start))
     run.reset_sums()
     agent.end_episode(k)
+    results = None
     if run.episode in config.checkpoints:
         name = f"checkpoint_{run.episode}.pt"
         run.written[name] = runs.save_checkpoint(
@@ -266,6 +285,7 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
             agent.update.info,
             run.written,
         )
+    return results
 
 
 def _fail_run(run: SeedRun, config: RunConfig, why: str) -> str:

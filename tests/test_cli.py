@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from repro.__main__ import main, parse_seeds
@@ -249,9 +250,40 @@ def test_train_tensorboard_writes_per_episode_scalars(tmp_path, capsys):
     events.Reload()
     rewards = events.Scalars("train/total_reward")
     assert [e.step for e in rewards] == [1, 2, 3]
-    assert {"train/mean_max_q", "train/goals_reached", "train/collided"} <= set(
-        events.Tags()["scalars"]
+    episodes = pd.read_csv(tmp_path / "runs" / "dqn" / "seed0" / "episodes.csv")
+    assert [e.value for e in rewards] == pytest.approx(episodes["total_reward"].tolist())
+    tags = set(events.Tags()["scalars"])
+    assert {"train/mean_max_q", "train/epsilon", "train/goals_reached", "train/collided"} <= tags
+    evaluation = pd.read_csv(tmp_path / "runs" / "dqn" / "seed0" / "eval_3.csv")
+    success = events.Scalars("eval/success_rate")
+    assert [(e.step, e.value) for e in success] == [(3, evaluation["success"].mean())]
+
+
+def test_train_tensorboard_scalars_are_live_while_training(tmp_path):
+    """Episode 1's scalars are on disk before episode 2 ends (not written after training)."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from repro.config import make_run_config
+    from repro.train import train
+
+    seen = {}
+
+    def on_episode(method, seed, episode):
+        events = EventAccumulator(str(tmp_path / "tb" / method / f"seed{seed}"))
+        events.Reload()
+        seen[episode] = [e.step for e in events.Scalars("train/total_reward")]
+
+    config = make_run_config("dqn", episodes=2, checkpoints=(2,), eval_episodes=1)
+    train(
+        config,
+        [0],
+        tmp_path / "runs",
+        progress=False,
+        on_episode=on_episode,
+        tensorboard=tmp_path / "tb",
     )
+    assert seen == {1: [1], 2: [1, 2]}
 
 
 @pytest.mark.parametrize("flag", [["--profile", "ros_gazebo"], ["--stage", "3"]])
