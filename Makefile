@@ -34,7 +34,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),$(if $(filter figures,$(F
 
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles conditions skip-sweep checkpoint-curve figures test unit smoke bench lint clean-venv
+.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles conditions skip-sweep checkpoint-curve figures test test-ranges unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -155,6 +155,10 @@ test: $(STAMP)
 
 unit: $(STAMP)
 	$(PY) -m pytest -q
+
+# The dependency ranges at both ends (two fresh venvs from the package index, several GB).
+test-ranges: $(STAMP)
+	REPRO_TEST_RANGES=1 $(PY) -m pytest -q -s -m ranges tests/test_dependency_ranges.py
 
 smoke: $(STAMP)
 	$(PY) -m repro smoke
