@@ -22,6 +22,7 @@ from repro.report import (
     mechanism,
     regimes,
     robotis,
+    rule_goals,
     screen,
     stats,
     sweep,
@@ -195,6 +196,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         atomic_write_text(
             tables_dir / "training_outcomes.md", training.outcomes_markdown(ds, outcomes)
         )
+    rule_goals.write(ds, reference_data_dir(data_dir), name, tables_dir)
     if sweep.has_sweep(data_dir):
         at = sweep.sweep_checkpoint(data_dir)
         sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds, at)
