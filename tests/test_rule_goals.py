@@ -10,8 +10,8 @@ import pytest
 from test_report import METHODS, make_data
 
 from repro.artifacts import CorruptFileError
-from repro.report import make_all
-from repro.report.rule_goals import rule_eval_path
+from repro.report import load, make_all
+from repro.report.rule_goals import rule_eval_path, write
 
 CASES = 20  # test_report.write_run's
 LAST = 3000
@@ -72,11 +72,12 @@ def test_each_methods_solved_cases_are_split_by_the_rules(tmp_path):
 
 def test_nothing_is_written_where_the_rule_solves_every_case_or_was_not_evaluated(tmp_path):
     data = _data(tmp_path, rule_solves=range(CASES))
-    make_all(data, tmp_path / "figures", tmp_path / "tables")
-    assert not list((tmp_path / "tables").glob("rule_goals.*"))
+    ds = load(data)
+    write(ds, data, "ideal", tmp_path / "tables")
+    assert not (tmp_path / "tables").exists()
     rule_eval_path(data, "ideal").unlink()
-    make_all(data, tmp_path / "figures", tmp_path / "tables")
-    assert not list((tmp_path / "tables").glob("rule_goals.*"))
+    write(ds, data, "ideal", tmp_path / "tables")
+    assert not (tmp_path / "tables").exists()
 
 
 def test_other_goals_than_the_rules_are_refused(tmp_path):
@@ -86,4 +87,4 @@ def test_other_goals_than_the_rules_are_refused(tmp_path):
     ev.loc[3, "goal_y"] = 0.5
     ev.to_csv(f, index=False)
     with pytest.raises(CorruptFileError, match="runs/dqn_gru/seed1/eval_3000.csv"):
-        make_all(data, tmp_path / "figures", tmp_path / "tables")
+        write(load(data), data, "ideal", tmp_path / "tables")
