@@ -88,3 +88,13 @@ def test_other_goals_than_the_rules_are_refused(tmp_path):
     ev.to_csv(f, index=False)
     with pytest.raises(CorruptFileError, match="runs/dqn_gru/seed1/eval_3000.csv"):
         write(load(data), data, "ideal", tmp_path / "tables")
+
+
+def test_a_sweep_of_other_cases_than_the_grids_is_a_warning_not_a_table(tmp_path, capsys):
+    data = _data(tmp_path)
+    rule = rule_eval_path(data, "ideal")
+    pd.read_csv(rule).head(CASES // 2).to_csv(rule, index=False)  # --eval-episodes 10
+    warnings = write(load(data), data, "ideal", tmp_path / "tables")
+    assert len(warnings) == 1 and "10 cases" in warnings[0] and "20" in warnings[0]
+    assert "--eval-episodes" in capsys.readouterr().err
+    assert not (tmp_path / "tables").exists()

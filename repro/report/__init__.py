@@ -196,7 +196,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         atomic_write_text(
             tables_dir / "training_outcomes.md", training.outcomes_markdown(ds, outcomes)
         )
-    rule_goals.write(ds, reference_data_dir(data_dir), name, tables_dir)
+    warnings += rule_goals.write(ds, reference_data_dir(data_dir), name, tables_dir)
     if sweep.has_sweep(data_dir):
         at = sweep.sweep_checkpoint(data_dir)
         sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds, at)

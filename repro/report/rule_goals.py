@@ -12,6 +12,7 @@ no test here was fixed in advance.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -148,21 +149,36 @@ def goals_markdown(
     return "\n".join(lines) + "\n"
 
 
-def write(ds: Dataset, reference_dir: str | Path, condition: str, tables_dir: str | Path) -> None:
+def write(
+    ds: Dataset, reference_dir: str | Path, condition: str, tables_dir: str | Path
+) -> list[str]:
     """Write ``rule_goals.csv``/``.md`` into ``tables_dir`` where the sweep has the heading
     rule's evaluation in ``condition`` and the rule fails some case (where it solves every
-    case, every goal an agent reaches is one of the rule's: nothing to separate)."""
+    case, every goal an agent reaches is one of the rule's: nothing to separate). Returns a
+    warning (also printed) when the sweep evaluated other cases than the grid (another
+    ``--eval-episodes``), and writes nothing then."""
     path = rule_eval_path(reference_dir, condition)
-    if not path.is_file():
-        return
+    if not path.is_file() or not ds.checkpoints:
+        return []
     rule = read_csv_checked(path, EVAL_COLUMNS)
-    if (rule["success"] == 1).all() or not ds.checkpoints:
-        return
+    if (rule["success"] == 1).all():
+        return []
+    at = max(ds.checkpoints)
+    grid_cases = {len(run.evals[at]) for run in ds.runs.values() if at in run.evals}
+    if grid_cases and grid_cases != {len(rule)}:
+        warning = (
+            f"{path}: {len(rule)} cases, the grid's evaluations at {at} episodes "
+            f"{'/'.join(map(str, sorted(grid_cases)))}; no rule_goals.md (rerun the sweep "
+            "with the grid's --eval-episodes)"
+        )
+        print(f"warning: {warning}", file=sys.stderr)
+        return [warning]
     table = goals_table(ds, rule, path)
     if table.empty:
-        return
+        return []
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "rule_goals.csv", csv_text(table))
     atomic_write_text(
         tables_dir / "rule_goals.md", goals_markdown(ds, table, rule, path, condition)
     )
+    return []
