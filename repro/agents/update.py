@@ -30,6 +30,7 @@ fused function eagerly (same numbers as the compiled one to rounding, not bit fo
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 
@@ -39,7 +40,9 @@ import torch
 from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
 
-BACKENDS = ("autograd", "fused", "auto")  # auto: fused where it compiles, else autograd
+# auto: fused where it compiles, else autograd (the path of the committed grids). flat: opt-in
+# only, never picked by auto (see the module docstring).
+BACKENDS = ("autograd", "fused", "flat", "auto")
 
 
 def td_targets(
@@ -74,7 +77,8 @@ def compile_available(device: torch.device | str = "cpu") -> bool:
 def backend_info(backend: str = "fused", device: torch.device | str = "cpu") -> str:
     """The numeric path, e.g. 'fused-compiled (inductor, cpp_wrapper) torch 2.13.0+cpu'."""
     backend = _resolve(backend, device)
-    return _describe(backend, backend == "fused" and compile_available(device), None, device)
+    compiled = backend in ("fused", "flat") and compile_available(device)
+    return _describe(backend, compiled, None, device)
 
 
 def _resolve(backend: str, device) -> str:
@@ -87,13 +91,13 @@ def _resolve(backend: str, device) -> str:
 
 def _describe(backend: str, compiled: bool, options: dict | None, device) -> str:
     device_type = torch.device(device).type
-    if backend == "fused":
+    if backend in ("fused", "flat"):
         if compiled:
             options = default_compile_options(device_type) if options is None else options
             extra = "".join(f", {k}" for k, v in sorted(options.items()) if v is True)
-            backend = f"fused-compiled (inductor{extra})"
+            backend = f"{backend}-compiled (inductor{extra})"
         else:
-            backend = "fused-eager"
+            backend = f"{backend}-eager"
     return f"{backend} torch {torch.__version__} {device_type}"
 
 
@@ -116,13 +120,20 @@ def default_compile_options(device_type: str = "cpu") -> dict:
     return options
 
 
-def _compiled_step(network: str, device_type: str, options: dict | None = None):
-    """The fused step compiled once per process (per network kind, device type, options)."""
+def _step_function(backend: str, network: str):
+    if backend == "flat":
+        return _flat_step
+    return _fused_step_mlp if network == "mlp" else _fused_step_gru
+
+
+def _compiled_step(network: str, device_type: str, options: dict | None = None, backend="fused"):
+    """The fused (or flat) step compiled once per process (per backend, network kind, device
+    type, options)."""
     options = default_compile_options(device_type) if options is None else dict(options)
-    key = (network, device_type, tuple(sorted(options.items())))
+    key = (backend, network, device_type, tuple(sorted(options.items())))
     if key not in _COMPILED:
         _inductor_cache()
-        fn = _fused_step_mlp if network == "mlp" else _fused_step_gru
+        fn = _step_function(backend, network)
         # A fresh function object per key: dynamo caches compiled code per code object.
         _COMPILED[key] = torch.compile(
             _clone_function(fn), backend="inductor", fullgraph=True, dynamic=False, options=options
@@ -296,6 +307,109 @@ def _fused_step_gru(names, params, sq, tparams, obs, action, reward, terminal, n
     return per_seed
 
 
+# -- the flat step: one buffer, one forward for both networks, one RMSprop loop ------------
+FLAT_COMBINED_FORWARD = True  # False: the flat step with two forwards (a lever measured alone)
+
+
+def _slice_saved(saved, s: int):
+    """The online half (the first ``s`` models) of a combined forward's saved activations."""
+    if isinstance(saved, torch.Tensor):
+        return saved[:s]
+    return type(saved)(_slice_saved(x, s) for x in saved)
+
+
+def _flat_grads(network, layout, buf, obs, action, reward, terminal, next_obs, active, masks,
+                gamma, combined=True):  # fmt: skip
+    """Per-seed losses and gradients of the online models in ``buf`` (2, S, P): [0] the online,
+    [1] the target parameters, each model's parameters one row of P floats (``layout``:
+    name, offset, shape). With ``combined`` both networks' forwards are one pass over 2S
+    models (the target's windows after the online's)."""
+    s = buf.shape[1]
+
+    def views(block, models):
+        return {n: block[..., o : o + math.prod(sh)].reshape(models, *sh) for n, o, sh in layout}
+
+    forward = _mlp_forward if network == "mlp" else _gru_forward
+    if combined:
+        both = views(buf, 2 * s)
+        both_masks = None if masks is None else torch.cat([masks, torch.ones_like(masks)])
+        args = (both_masks,) if network == "mlp" else ()
+        q_all, saved = forward(both, torch.cat([obs, next_obs]), *args)
+        q, next_q, saved = q_all[:s], q_all[s:], _slice_saved(saved, s)
+        p = {n: v[:s] for n, v in both.items()}
+    else:
+        p, t = views(buf[0], s), views(buf[1], s)
+        next_q, _ = forward(t, next_obs, *((None,) if network == "mlp" else ()))
+        q, saved = forward(p, obs, *((masks,) if network == "mlp" else ()))
+    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gamma)
+    if network == "mlp":
+        return per_seed, _mlp_backward(p, saved, dq, masks)
+    return per_seed, _gru_backward(p, saved, dq)
+
+
+def _flat_step(network, layout, buf, sq, obs, action, reward, terminal, next_obs, active, masks,
+               gamma, lr, rho, eps, combined=True):  # fmt: skip
+    """The flat step: ``_flat_grads``, then RMSprop as one elementwise loop over the online
+    half of ``buf`` and ``sq`` (S, P), the squared-gradient averages."""
+    s = buf.shape[1]
+    per_seed, grads = _flat_grads(network, layout, buf, obs, action, reward, terminal, next_obs,
+                                  active, masks, gamma, combined)  # fmt: skip
+    # A parameter with no gradient (w_hh with H = 1) takes no step, as in torch: its columns
+    # are masked out (the mask is a constant of the compiled graph).
+    g = torch.cat(
+        [
+            grads[n].reshape(s, -1) if n in grads else buf.new_zeros(s, math.prod(sh))
+            for n, _, sh in layout
+        ],
+        dim=1,
+    )
+    step = (active & torch.isfinite(per_seed))[:, None]
+    if len(grads) < len(layout):
+        cols = torch.cat(
+            [
+                torch.full((math.prod(sh),), n in grads, dtype=torch.bool, device=buf.device)
+                for n, _, sh in layout
+            ]
+        )
+        step = step & cols
+    online = buf[0]
+    v_new = sq * rho + ((1.0 - rho) * g) * g
+    p_new = online + ((-lr) * g) / (torch.sqrt(v_new) + eps)
+    sq.copy_(torch.where(step, v_new, sq))
+    online.copy_(torch.where(step, p_new, online))
+    return per_seed
+
+
+class FlatBuffers:
+    """The online and target networks' parameters as views of one (2, S, P) buffer and the
+    optimizer's squared averages as views of one (S, P) buffer, so that in-place changes
+    through the networks and the optimizer (target syncs, checkpoint loads, snapshot loads)
+    are the buffers' and the flat step sees them. Rebuilt after the models change (select)."""
+
+    def __init__(self, online: StackedQNetwork, target: StackedQNetwork, optimizer):
+        s = online.num_models
+        params = list(online.parameters())
+        self.layout, offset = [], 0
+        for name, p in zip(online.names, params, strict=True):
+            self.layout.append((name, offset, tuple(p.shape[1:])))
+            offset += p[0].numel()
+        self.layout = tuple(self.layout)
+        ref = params[0]
+        self.buf = torch.empty(2, s, offset, dtype=ref.dtype, device=ref.device)
+        self.sq = torch.empty(s, offset, dtype=ref.dtype, device=ref.device)
+        views = []
+        with torch.no_grad():
+            for (name, o, shape), v in zip(self.layout, optimizer.square_avg, strict=True):
+                n = math.prod(shape)
+                for half, net in enumerate((online, target)):
+                    p = getattr(net, name)
+                    self.buf[half, :, o : o + n] = p.detach().reshape(s, n)
+                    p.data = self.buf[half, :, o : o + n].view(s, *shape)
+                self.sq[:, o : o + n] = v.reshape(s, n)
+                views.append(self.sq[:, o : o + n].view(s, *shape))
+        optimizer.square_avg = views
+
+
 def _as_tensor(x, device, dtype=None) -> torch.Tensor:
     t = torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
     return t.to(device=device, dtype=dtype)
@@ -329,12 +443,14 @@ class DQNUpdate:
         self.gamma, self.backend = float(gamma), backend
         if compile is None:
             compile = compile_available(self.device)
-        self.compiled = backend == "fused" and compile
+        self.compiled = backend in ("fused", "flat") and compile
         kind = online.network
         if self.compiled:
-            self._step = _compiled_step(kind, self.device.type, compile_options)
+            self._step = _compiled_step(kind, self.device.type, compile_options, backend)
         else:
-            self._step = _fused_step_mlp if kind == "mlp" else _fused_step_gru
+            self._step = _step_function(backend, kind)
+        self.flat = FlatBuffers(online, target, optimizer) if backend == "flat" else None
+        self.combined = FLAT_COMBINED_FORWARD
         self.info = _describe(backend, self.compiled, compile_options, self.device)
 
     def select(self, indices: list[int]) -> None:
@@ -344,6 +460,8 @@ class DQNUpdate:
         self.target.select(indices)
         self.target.requires_grad_(False)
         self.optimizer.select(indices, self.online.parameters())
+        if self.flat is not None:
+            self.flat = FlatBuffers(self.online, self.target, self.optimizer)
 
     def _inputs(self, obs, action, reward, terminal, next_obs, active, dropout_masks):
         dev = self.device
@@ -365,12 +483,19 @@ class DQNUpdate:
             return self._autograd(obs, action, reward, terminal, next_obs, active, dropout_masks)
         inputs = self._inputs(obs, action, reward, terminal, next_obs, active, dropout_masks)
         obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks = inputs
+        opt = self.optimizer
+        hyper = (self.gamma, float(opt.lr), float(opt.rho), float(opt.eps))
+        if self.flat is not None:
+            flat = self.flat
+            with torch.no_grad():
+                per_seed = self._step(self.online.network, flat.layout, flat.buf, flat.sq, obs_t,
+                                      action_t, reward_t, terminal_t, next_t, active_t, masks,
+                                      *hyper, self.combined)  # fmt: skip
+            return per_seed.cpu().numpy()
         names = tuple(self.online.names)
         params = [p.detach() for p in self.online.parameters()]
         tparams = [p.detach() for p in self.target.parameters()]
         sq = self.optimizer.square_avg
-        opt = self.optimizer
-        hyper = (self.gamma, float(opt.lr), float(opt.rho), float(opt.eps))
         with torch.no_grad():
             per_seed = self._step(names, params, sq, tparams, obs_t, action_t, reward_t,
                                   terminal_t, next_t, active_t, masks, *hyper)  # fmt: skip
@@ -428,6 +553,11 @@ class DQNUpdate:
             }
             self.optimizer.zero_grad()
             return per_seed.detach(), grads
+        if self.flat is not None:
+            with torch.no_grad():
+                return _flat_grads(self.online.network, self.flat.layout, self.flat.buf, obs_t,
+                                   action_t, reward_t, terminal_t, next_t, active_t, masks,
+                                   self.gamma, self.combined)  # fmt: skip
         names = tuple(self.online.names)
         params = [p.detach() for p in self.online.parameters()]
         tparams = [p.detach() for p in self.target.parameters()]
