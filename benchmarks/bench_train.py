@@ -1,45 +1,92 @@
 """Training throughput: each method with 1 seed and 5 seeds in lockstep, against
-Stable-Baselines3 DQN with the same settings on the same task, and the projected wall time
-of the default grid.
+Stable-Baselines3 DQN with the same settings on the same task; the whole training step on
+the fastest update path against the autograd reference; what 10 seeds in lockstep cost
+against 5; and the projected wall time of the stage-2 confirmatory grid.
 
 Run: make bench   (or .venv/bin/python -m pytest benchmarks --benchmark-enable -s)
 
 A figure is env steps per second including one gradient step per env step (Algorithm 1),
 action selection, replay sampling and logging: the real ``repro.train.train`` on a short
 run (episodes are short early on, which does not change the per-step cost). Lockstep
-figures are given per seed (seed-steps/s) and in total.
+figures are given per seed (seed-steps/s) and in total. Rates are per second of this
+process's CPU time (``time.process_time``; torch runs one thread, the env in-process), so
+that the ratios, measured side by side in interleaved rounds, survive a loaded machine.
+``REPRO_BENCH_EPISODES`` shortens the runs (a smoke run of the benchmark code).
 """
 
+import itertools
 import math
+import os
 import tempfile
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
 
 from benchmarks.conftest import FINAL, NOTES, RESULTS
 from repro.config import METHODS, make_run_config
-from repro.grid import FIXED_MS, PER_SEED_MS, Job, _schedule
-from repro.schema import PAPER_METHODS
+from repro.grid import FIXED_MS, PER_SEED_MS, Job
+from repro.schema import ABLATION_METHODS, PAPER_METHODS
 from repro.train import train
 
-EPISODES = 6
+EPISODES = int(os.environ.get("REPRO_BENCH_EPISODES", "6"))
+ROUNDS = 3  # interleaved rounds of each side-by-side comparison; a figure is their median
+FAST_PATHS = ("auto", "flat")  # auto: the fused step where it compiles (the grids' path)
 _PER_STEP_MS: dict[tuple[str, int], float] = {}
+# The stage-2 confirmatory grid: the loop's stage 2, the paper's methods with 10 seeds and the
+# ablations with 5, 3000 episodes each.
+STAGE2_TASK = {"profile": "ros_gazebo", "stage": 2}
+STAGE2_SEEDS = {**{m: 10 for m in PAPER_METHODS}, **{m: 5 for m in ABLATION_METHODS}}
+STAGE2_EPISODES = 3000
 
 
-def _train_rate(method: str, seeds: list[int], update: str = "autograd", episodes=EPISODES):
-    """Seed-steps per second of a short real training run."""
+@pytest.fixture(autouse=True, scope="module")
+def _room_to_recompile():
+    """The compiled steps are static-shape: one compilation per number of seeds, and groups
+    of 1-10 seeds shrink as their seeds finish; dynamo's default limit (8) would fail with
+    fullgraph=True (repro.grid.fresh_compiler_state), a reset per run would time reloads."""
+    import torch._dynamo
+
+    config = torch._dynamo.config
+    old = config.recompile_limit
+    config.recompile_limit = max(old, 64)
+    yield
+    config.recompile_limit = old
+
+
+def _train_rate(
+    method: str, seeds: list[int], update: str = "autograd", episodes=EPISODES, task=None
+):
+    """Seed-steps per CPU second of a short real training run."""
     torch.set_num_threads(1)
+    overrides = {"task": dict(task)} if task else {}
     cfg = make_run_config(
-        method, episodes=episodes, checkpoints=(episodes,), eval_episodes=1, snapshot_every=1000
+        method,
+        episodes=episodes,
+        checkpoints=(episodes,),
+        eval_episodes=1,
+        snapshot_every=1000,
+        **overrides,
     )
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
+        start = time.process_time()
         dirs = train(cfg, seeds, out, progress=False, update=update)
-        elapsed = time.perf_counter() - start
+        elapsed = time.process_time() - start
         steps = sum(int(pd.read_csv(d / "episodes.csv")["env_steps"].iloc[-1]) for d in dirs)
     return steps / elapsed
+
+
+def _side_by_side(runs: dict) -> dict[str, float]:
+    """Median over ROUNDS interleaved rounds of each named zero-argument rate."""
+    rates: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(ROUNDS):
+        for name, run in runs.items():
+            rates[name].append(run())
+    for name, values in rates.items():
+        print(f"  {name:<24} " + " ".join(f"{v:8.1f}" for v in values) + "  seed-steps/CPU s")
+    return {name: float(np.median(values)) for name, values in rates.items()}
 
 
 @pytest.mark.parametrize("n_seeds", [1, 5])
@@ -94,58 +141,135 @@ def test_sb3_dqn_same_settings(benchmark):
     RESULTS["Stable-Baselines3 DQN, 1 seed"] = rate
 
 
-_STEP_SPEEDUP: dict[str, float] = {}  # method -> training step speedup of update="auto"
+_FASTEST: dict[str, str] = {}  # network -> the update path of the fastest training step
 
 
 @pytest.mark.parametrize("method", ["dqn_gru", "dqn"])
 def test_training_step_speedup(benchmark, method):
-    """The whole training step with the fused, compiled update ("auto") against the autograd
-    reference, 5 seeds in lockstep, interleaved in one process (after a compile warm-up)."""
+    """The whole training step on each fast update path against the autograd reference,
+    5 seeds in lockstep, interleaved in one process (after a compile warm-up)."""
     seeds = list(range(5))
-    _train_rate(method, seeds, "auto", episodes=1)  # compile (or load the cache) first
+    for path in FAST_PATHS:
+        _train_rate(method, seeds, path, episodes=1)  # compile (or load the cache) first
 
     def rounds():
-        ref, new = [], []
-        for _ in range(2):
-            ref.append(_train_rate(method, seeds, "autograd"))
-            new.append(_train_rate(method, seeds, "auto"))
-        return max(new) / max(ref)  # best round of each, as every figure here
+        runs = {p: (lambda p=p: _train_rate(method, seeds, p)) for p in ("autograd", *FAST_PATHS)}
+        return _side_by_side(runs)
 
-    ratio = benchmark.pedantic(rounds, rounds=1, iterations=1)
-    _STEP_SPEEDUP[method] = ratio
-    if method == "dqn_gru":
-        FINAL.insert(0, f"training step speedup vs reference (dqn_gru, 5 seeds): {ratio:.2f}x")
-    else:
-        NOTES.append(f"training step speedup vs reference (dqn, 5 seeds): {ratio:.2f}x")
-    _STEP_SPEEDUP["dqn_gru_skip"] = _STEP_SPEEDUP.get("dqn_gru", 1.0)
+    rates = benchmark.pedantic(rounds, rounds=1, iterations=1)
+    fastest = max(FAST_PATHS, key=rates.__getitem__)
+    _FASTEST[METHODS[method].network] = fastest
+    ratio = rates[fastest] / rates["autograd"]
+    for path in FAST_PATHS:
+        NOTES.append(
+            f"training step ({method}, 5 seeds), update {path}: "
+            f"{rates[path] / rates['autograd']:.2f}x vs autograd"
+        )
+    line = f"training step speedup vs reference ({method}, 5 seeds): {ratio:.2f}x"
+    (FINAL if method == "dqn_gru" else NOTES).append(line)
+    NOTES.append(f"  fastest training step ({method}): update {fastest}")
+
+
+def _fastest(method: str) -> str:
+    return _FASTEST.get(METHODS[method].network, "auto")
+
+
+def _lockstep_ms(method: str, sizes=(5, 10)) -> dict[int, float]:
+    """Milliseconds (CPU) per lockstep step of ``method`` on the stage-2 loop with each
+    number of seeds, on its fastest path, interleaved rounds (medians)."""
+    path = _fastest(method)
+    for n in sizes:
+        _train_rate(method, list(range(n)), path, episodes=1, task=STAGE2_TASK)  # compile
+    runs = {
+        f"{method} {n} seeds": (
+            lambda n=n: _train_rate(method, list(range(n)), path, task=STAGE2_TASK)
+        )
+        for n in sizes
+    }
+    print(f"\n{method}, stage-2 loop, update {path}:")
+    rates = _side_by_side(runs)
+    out = {n: 1000.0 * n / rates[f"{method} {n} seeds"] for n in sizes}
+    for n, ms in out.items():
+        _PER_STEP_MS[(method, n, "stage2")] = ms
+    return out
+
+
+def test_lockstep_cost_10_vs_5_seeds(benchmark):
+    ms = benchmark.pedantic(_lockstep_ms, args=("dqn_gru",), rounds=1, iterations=1)
+    FINAL.append(f"lockstep cost 10 vs 5 seeds (dqn_gru): {ms[10] / ms[5]:.2f}x")
+    NOTES.append(
+        f"  dqn_gru lockstep step, stage-2 loop, update {_fastest('dqn_gru')}: "
+        f"{ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
+    )
+
+
+def test_mlp_lockstep_cost(benchmark):
+    """The MLP's lockstep step on the stage-2 loop (the projection's other network)."""
+    ms = benchmark.pedantic(_lockstep_ms, args=("dqn",), rounds=1, iterations=1)
+    NOTES.append(
+        f"  dqn lockstep step, stage-2 loop, update {_fastest('dqn')}: "
+        f"{ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
+    )
+
+
+def stage2_grid_hours(per_step_ms, workers: int = 2, steps_per_run: int | None = None):
+    """Projected hours of the stage-2 confirmatory grid on ``workers`` cores.
+
+    ``per_step_ms(network, seeds)``: ms per lockstep step of a group. Each method's seeds
+    train as one lockstep group or as two halves (whichever the makespan prefers), groups
+    go to the workers longest first, and every run is bounded by 3000 episodes at the time
+    limit (a trained agent rarely collides)."""
+    if steps_per_run is None:
+        task = make_run_config("dqn", task=STAGE2_TASK).task
+        steps_per_run = STAGE2_EPISODES * round(task.time_limit / 0.2)
+    options = []
+    for method, seeds in STAGE2_SEEDS.items():
+        net = METHODS[method].network
+        whole = [per_step_ms(net, seeds)]
+        halves = [per_step_ms(net, seeds - seeds // 2), per_step_ms(net, seeds // 2)]
+        options.append([whole, halves] if seeds >= 2 else [whole])
+    best = math.inf
+    for choice in itertools.product(*options):
+        loads = [0.0] * workers
+        for load in sorted((c for group in choice for c in group), reverse=True):
+            loads[loads.index(min(loads))] += load
+        best = min(best, max(loads))
+    return best * steps_per_run / 1000 / 3600
 
 
 def test_projection():
     if "train dqn, 1 seed" in RESULTS and "Stable-Baselines3 DQN, 1 seed" in RESULTS:
         ratio = RESULTS["train dqn, 1 seed"] / RESULTS["Stable-Baselines3 DQN, 1 seed"]
         NOTES.append(f"repro dqn / Stable-Baselines3 DQN (1 seed, same settings): {ratio:.2f}x")
-    if not all((m, 5) in _PER_STEP_MS for m in PAPER_METHODS):
-        pytest.skip("needs the 5-seed throughput figures")
-    # Default grid: 3 methods x 5 seeds x 3000 episodes; a trained agent rarely collides, so
-    # episodes run to the 250-step limit: bound the work by 3000 x 250 env steps per run.
-    steps_per_run = 3000 * 250
-    jobs = [Job(make_run_config(m), tuple(range(5))) for m in PAPER_METHODS]
-    # with the faster (fused) step where it was measured, scaled by its measured speedup
-    measured = {m: _PER_STEP_MS[(m, 5)] / _STEP_SPEEDUP.get(m, 1.0) for m in PAPER_METHODS}
-    loads = sorted((measured[j.config.method] for j in jobs), reverse=True)
-    workers = [0.0, 0.0]
-    for load in loads:
-        workers[workers.index(min(workers))] += load
-    hours = max(workers) * steps_per_run / 1000 / 3600
-    NOTES.append(
-        f"projected default grid (<= 750k steps per run, 5-seed groups, 2 cores, "
-        f"update {'auto' if _STEP_SPEEDUP else 'autograd'}): <= {hours:.2f} h"
-    )
+    nets = {"gru": "dqn_gru", "mlp": "dqn"}
+    if not all((m, n, "stage2") in _PER_STEP_MS for m in nets.values() for n in (5, 10)):
+        pytest.skip("needs the stage-2 lockstep figures")
+    # ms per lockstep step, linear in the seeds through the two measured sizes
+    fit = {}
+    for net, method in nets.items():
+        five, ten = _PER_STEP_MS[(method, 5, "stage2")], _PER_STEP_MS[(method, 10, "stage2")]
+        per_seed = (ten - five) / 5
+        fit[net] = (five - 5 * per_seed, per_seed)
+
+    def per_step_ms(net, seeds):
+        fixed, per_seed = fit[net]
+        return fixed + per_seed * seeds
+
+    hours = stage2_grid_hours(per_step_ms)
     FINAL.append(f"grid projection: {hours:.2f} h")
-    model = _schedule(jobs, 2) * steps_per_run / 1000 / 3600
+    NOTES.append(
+        "projected stage-2 confirmatory grid (3 paper methods x 10 seeds + 3 ablations x 5, "
+        f"3000 episodes at the time limit, 2 cores, fastest paths {dict(_FASTEST) or 'auto'}): "
+        f"{hours:.2f} h; measured cost model (ms per lockstep step, CPU time): "
+        + ", ".join(f"{net} {f:.2f} + {c:.2f} S" for net, (f, c) in fit.items())
+    )
+
+    def grid_model(net, seeds):
+        return Job(make_run_config(nets[net]), tuple(range(seeds))).cost()
+
     NOTES.append(
         f"(grid cost model FIXED_MS={FIXED_MS} PER_SEED_MS={PER_SEED_MS}: "
-        f"{model:.2f} h for the same grid)"
+        f"{stage2_grid_hours(grid_model):.2f} h for the same grid)"
     )
     assert math.isfinite(hours)
 

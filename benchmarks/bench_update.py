@@ -1,14 +1,20 @@
 """One DQN gradient step, 5 seeds in lockstep: today's autograd update against the fused one
-(closed-form backward + RMSprop in one function, compiled with inductor), side by side.
+(closed-form backward + RMSprop in one function, compiled with inductor) and the opt-in flat
+one (the fused step over one (2, S, P) buffer: one forward for both networks, RMSprop as one
+loop over (S, P)), side by side.
 
 Run: .venv/bin/python -m pytest benchmarks/bench_update.py --benchmark-enable -s
      (REPRO_BENCH_LEVERS=1 also times the levers tried: compile of the autograd path alone,
-     cpp_wrapper off, tanh not decomposed, the fused step eager, a flat-buffer RMSprop)
+     cpp_wrapper off, tanh not decomposed, the fused step eager, a flat-buffer RMSprop, the
+     flat step with two forwards: the flat buffers without the combined forward)
 
 The variants are timed interleaved in one process (rounds of ITERS calls each, variant after
 variant), each on its own copy of the same networks and minibatch, and a figure is the
-median over rounds, so load from other jobs on the machine hits them alike. The first call
-of a compiled variant (the compile, or a load from the inductor cache) is timed separately.
+median over rounds, so load from other jobs on the machine hits them alike. Times are this
+process's CPU time (``time.process_time``; torch runs one thread), not wall time: on a
+shared machine a wall clock also counts the time the scheduler gave to other jobs. The first
+call of a compiled variant (the compile, or a load from the inductor cache) is timed
+separately.
 """
 
 from __future__ import annotations
@@ -55,9 +61,10 @@ def _setup(method: str, seeds: int = SEEDS):
     return cfg, (online, target, opt), batch, np.ones(s, dtype=bool), masks
 
 
-def _variant(method: str, backend: str, **kwargs):
-    cfg, (online, target, opt), batch, active, masks = _setup(method)
+def _variant(method: str, backend: str, combined: bool = True, seeds: int = SEEDS, **kwargs):
+    cfg, (online, target, opt), batch, active, masks = _setup(method, seeds)
     update = DQNUpdate(online, target, opt, cfg.gamma, backend, **kwargs)
+    update.combined = combined  # the flat step's forward: one pass (True) or two
     return lambda: update(*batch, active, masks)
 
 
@@ -115,25 +122,30 @@ def compare(variants: dict, rounds: int = ROUNDS, iters: int = ITERS) -> dict[st
     torch.set_num_threads(1)
     first = {}
     for name, fn in variants.items():
-        start = time.perf_counter()
+        start = time.process_time()
         fn()
-        first[name] = time.perf_counter() - start
+        first[name] = time.process_time() - start
         fn()
     times: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(rounds):
         for name, fn in variants.items():
-            start = time.perf_counter()
+            start = time.process_time()
             for _ in range(iters):
                 fn()
-            times[name].append((time.perf_counter() - start) / iters * 1e3)
+            times[name].append((time.process_time() - start) / iters * 1e3)
     for name in variants:
         print(f"  {name:<34} {np.median(times[name]):7.3f} ms  (first call {first[name]:.1f} s)")
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
+FAST_PATHS = ("fused", "flat")  # the update paths that compete for the fastest
+
+
 def _speedup(method: str) -> tuple[float, dict]:
-    variants = {"autograd": _variant(method, "autograd"), "fused": _variant(method, "fused")}
+    variants = {"autograd": _variant(method, "autograd")}
+    variants.update({path: _variant(method, path) for path in FAST_PATHS})
     if LEVERS:
+        variants["flat, two forwards"] = _variant(method, "flat", combined=False)
         variants["fused eager"] = _eager_fused(method)
         if compile_available():
             opts = {"cpp.use_decompose_tanh": True}
@@ -141,23 +153,25 @@ def _speedup(method: str) -> tuple[float, dict]:
             opts = {"cpp_wrapper": True}
             variants["fused, tanh not decomposed"] = _variant(method, "fused", compile_options=opts)
             variants["autograd path compiled"] = _compiled_autograd(method)
-    print(f"\n{method}, {SEEDS} seeds, {backend_info('fused')}:")
+    print(f"\n{method}, {SEEDS} seeds, {backend_info('fused')}, {backend_info('flat')}:")
     ms = compare(variants)
-    return ms["autograd"] / ms["fused"], ms
+    fastest = min(FAST_PATHS, key=ms.__getitem__)
+    return ms["autograd"] / ms[fastest], ms
 
 
 @pytest.mark.parametrize("method", ["dqn_gru", "dqn"])
 def test_update_speedup(benchmark, method):
     ratio, ms = benchmark.pedantic(_speedup, args=(method,), rounds=1, iterations=1)
-    RESULTS[f"update {method}, 5 seeds, autograd (updates)"] = 1e3 / ms["autograd"]
-    RESULTS[f"update {method}, 5 seeds, fused (updates)"] = 1e3 / ms["fused"]
+    for path in ("autograd", *FAST_PATHS):
+        RESULTS[f"update {method}, 5 seeds, {path} (updates)"] = 1e3 / ms[path]
     kind = "gru" if method == "dqn_gru" else "mlp"
+    fastest = min(FAST_PATHS, key=ms.__getitem__)
     line = f"{kind} update speedup vs autograd reference ({SEEDS} seeds): {ratio:.2f}x"
     NOTES.append(line)
-    print(line)
+    print(line, f"(fastest path: {fastest})")
     for name, value in ms.items():
-        if name not in ("autograd", "fused"):
-            NOTES.append(f"  {kind} lever '{name}': {ms['autograd'] / value:.2f}x vs autograd")
+        if name != "autograd":
+            NOTES.append(f"  {kind} update '{name}': {ms['autograd'] / value:.2f}x vs autograd")
 
 
 @pytest.mark.skipif(not LEVERS, reason="REPRO_BENCH_LEVERS=1 times the levers")

@@ -209,10 +209,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument(
         "--update",
-        choices=["autograd", "fused", "auto"],
+        # repro.agents.update.BACKENDS, not imported: the CLI starts without torch
+        choices=["autograd", "fused", "flat", "auto"],
         help="the gradient step: autograd (default, the reference), fused (one compiled "
-        "function, ~1.4x for the GRU, 2x for the MLP; rounds differently) or auto (fused "
-        "where it compiles); sets REPRO_UPDATE for the grid's workers",
+        "function, ~1.4x for the GRU, 2x for the MLP; rounds differently), flat (opt-in: the "
+        "fused step over one flat buffer, one forward for both networks; rounds differently "
+        "again) or auto (fused where it compiles; never flat); sets REPRO_UPDATE for the "
+        "grid's workers",
     )
     p.add_argument(
         "--force-restart",

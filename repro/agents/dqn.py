@@ -80,10 +80,11 @@ class DQNAgent:
             self.online.parameters(), config.learning_rate, config.rmsprop_rho, config.rmsprop_eps
         )
         # Lines 12-14 (the gradient step): "autograd" (the reference, bit-identical to the
-        # committed runs) or "fused" / "auto" (one compiled function; repro.agents.update).
+        # committed runs), "fused" / "auto" (one compiled function) or "flat" (opt-in: the
+        # fused step over one flat buffer; repro.agents.update).
         # The ROBOTIS learner's step exists only on autograd ("auto" picks it).
         if config.robotis_update:
-            if update_backend == "fused":
+            if update_backend in ("fused", "flat"):
                 raise ConfigError(
                     "the ROBOTIS learner options run on the autograd update only; "
                     "use --update autograd or auto"
