@@ -1,4 +1,4 @@
-"""One DQN gradient step (Algorithm 1, lines 12-14) for S stacked seeds, two ways.
+"""One DQN gradient step (Algorithm 1, lines 12-14) for S stacked seeds, three ways.
 
 ``autograd``: the reference. Target forward, TD targets, online forward (with the caller's
 dropout masks), the taken actions' Q, per-seed MSE, ``backward()`` of the sum of the active
@@ -13,7 +13,17 @@ compiler exists, it is a handful of fused loops around the matrix products. Grad
 autograd's to float32 rounding (tested to 1e-5 relative), not bit for bit: products are
 summed in another order. ``backend_info`` names the path, for the run manifests.
 
-Both backends: a seed with ``active`` False, or whose loss is not finite, takes no step
+``flat`` (opt-in only, ``--update flat``; ``auto`` never picks it, so the committed grids
+keep their path): the fused step over flat buffers (``FlatBuffers``). The online and target
+parameters are views of one (2, S, P) buffer, so both forwards are one pass over 2S models
+(every layer one product, half the kernels), and RMSprop is one elementwise loop over the
+(S, P) online half and one (S, P) buffer of squared averages instead of one per tensor.
+Rounds differently again (products of 2S models, sums in another order): tested against
+autograd at the level of one update on real batches of every method
+(tests/test_update_flat.py: gradients within 1e-5 of each tensor's largest, parameters
+after the step within 1e-3 of the step's largest change). Its manifests say 'flat-...'.
+
+All backends: a seed with ``active`` False, or whose loss is not finite, takes no step
 (parameters and squared-gradient averages untouched, bit for bit); its loss is still
 returned (the caller reports and stops non-finite seeds). Seeds never mix.
 
