@@ -13,6 +13,7 @@ A seed that sits out is untouched bit for bit on both paths.
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -33,7 +34,8 @@ def _agent(method: str, backend: str = "autograd") -> DQNAgent:
     """An agent of ``method`` whose replays hold real transitions (random actions in the
     stage-2 env of the ROS-Gazebo loop, collisions included) and that took WARM_STEPS
     reference updates."""
-    cfg = METHODS[method]
+    # a small replay: the update does not depend on the capacity, and copies stay cheap
+    cfg = dataclasses.replace(METHODS[method], replay_capacity=2000)
     agent = DQNAgent(cfg, SEEDS, nav.OBS_DIM, nav.NUM_ACTIONS, update_backend=backend)
     rng = np.random.default_rng(7)
     for k, seed in enumerate(SEEDS):
@@ -67,14 +69,10 @@ def _minibatch(agent: DQNAgent, ready: np.ndarray):
     return (obs, action, reward, terminal, next_obs), agent._dropout_masks(b, ready)
 
 
-def _state(agent: DQNAgent) -> dict[str, torch.Tensor]:
-    out = {n: p.detach().clone() for n, p in agent.online.named_parameters()}
-    out.update(
-        {
-            f"sq:{n}": v.clone()
-            for n, v in zip(agent.online.names, agent.optimizer.square_avg, strict=True)
-        }
-    )
+def _state(online, optimizer) -> dict[str, torch.Tensor]:
+    out = {n: p.detach().clone() for n, p in online.named_parameters()}
+    names = online.names
+    out.update({f"sq:{n}": v.clone() for n, v in zip(names, optimizer.square_avg, strict=True)})
     return out
 
 
@@ -82,16 +80,16 @@ def _one_update(method: str, compiled: bool):
     agent = _agent(method)
     ready = np.array([True, False, True])  # one seed sits out
     batch, masks = _minibatch(agent, ready)
-    flat = copy.deepcopy(agent)
+    nets = copy.deepcopy((agent.online, agent.target, agent.optimizer))  # one state, twice
     ref = agent.update
-    gamma = flat.config.gamma
-    new = DQNUpdate(flat.online, flat.target, flat.optimizer, gamma, "flat", compile=compiled)
+    new = DQNUpdate(*nets, agent.config.gamma, "flat", compile=compiled)
     loss_ref, g_ref = ref.gradients(*batch, ready, masks)
     loss_new, g_new = new.gradients(*batch, ready, masks)
-    before = _state(agent)
+    before = _state(agent.online, agent.optimizer)
     ref(*batch, ready, masks)
     new(*batch, ready, masks)
-    return (loss_ref, g_ref, before, _state(agent)), (loss_new, g_new, _state(flat)), ready
+    after_ref, after_new = _state(agent.online, agent.optimizer), _state(nets[0], nets[2])
+    return (loss_ref, g_ref, before, after_ref), (loss_new, g_new, after_new), ready
 
 
 def _assert_equivalent(ref, new, ready):
