@@ -28,7 +28,7 @@ import torch
 from benchmarks.conftest import FINAL, NOTES, RESULTS
 from repro.config import METHODS, make_run_config
 from repro.grid import FIXED_MS, PER_SEED_MS, Job
-from repro.schema import ABLATION_METHODS, PAPER_METHODS
+from repro.schema import ABLATION_METHODS, CONTROL_TIMESTEP, PAPER_METHODS
 from repro.train import train
 
 EPISODES = int(os.environ.get("REPRO_BENCH_EPISODES", "6"))
@@ -221,7 +221,7 @@ def stage2_grid_hours(per_step_ms, workers: int = 2, steps_per_run: int | None =
     limit (a trained agent rarely collides)."""
     if steps_per_run is None:
         task = make_run_config("dqn", task=STAGE2_TASK).task
-        steps_per_run = STAGE2_EPISODES * round(task.time_limit / 0.2)
+        steps_per_run = STAGE2_EPISODES * round(task.time_limit / CONTROL_TIMESTEP)
     options = []
     for method, seeds in STAGE2_SEEDS.items():
         net = METHODS[method].network
