@@ -154,3 +154,15 @@ def test_flat_is_opt_in():
 
     assert "flat" not in backend_info("auto")
     assert backend_info("flat").startswith("flat-")
+
+
+def test_the_cli_offers_every_update_path():
+    """`--update` lists the paths by hand (the CLI starts without torch): they must be
+    repro.agents.update.BACKENDS, flat included."""
+    from repro.__main__ import build_parser
+    from repro.agents.update import BACKENDS
+
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0].choices["train"]
+    (update,) = [a for a in sub._actions if "--update" in a.option_strings]
+    assert tuple(update.choices) == BACKENDS
