@@ -125,9 +125,10 @@ def test_compiled_flat_update_matches_autograd_on_real_batches(method):
     _assert_equivalent(ref, new, ready)
 
 
-def test_flat_buffers_see_in_place_changes_and_survive_select():
+def test_flat_buffers_see_in_place_changes_and_survive_select(monkeypatch):
     """Target syncs, checkpoint and snapshot loads write through the networks and the
     optimizer in place: the flat step must see them; after select the buffers are rebuilt."""
+    monkeypatch.setenv("REPRO_COMPILE", "0")  # the buffers, not the compiler, are tested here
     agent = _agent("dqn_gru", backend="flat")
     flat = agent.update.flat
     assert isinstance(flat, FlatBuffers)
