@@ -140,9 +140,10 @@ def test_flat_buffers_see_in_place_changes_and_survive_select(monkeypatch):
     state = agent.seed_state(0)
     agent.load_seed_state(2, {**state, "seed": agent.seeds[2]})
     assert torch.equal(flat.buf[:, 2], flat.buf[:, 0]) and torch.equal(flat.sq[2], flat.sq[0])
+    buf, sq = flat.buf.clone(), flat.sq.clone()
     agent.drop([0])
     flat = agent.update.flat
-    assert flat.buf.shape[1] == 2 and torch.equal(flat.buf[:, 0], flat.buf[:, 1])
+    assert torch.equal(flat.buf, buf[:, [1, 2]]) and torch.equal(flat.sq, sq[[1, 2]])
     losses = agent.learn()
     assert np.isfinite(losses).all()
     assert not torch.equal(flat.buf[0, 0], flat.buf[1, 0])  # the step moved the online half
