@@ -35,8 +35,12 @@ def _register_gym_ids() -> None:
 _register_gym_ids()
 
 
-def load_policy(run_dir, checkpoint: int, device: str = "cpu"):
+def load_policy(run_dir, checkpoint: int, device: str = "cpu", action_skip: int | None = None):
     """The greedy ``Policy`` of one run's checkpoint (its window and skip rule, dropout off).
+
+    ``action_skip``: how many steps each decision is held at evaluation; None (the default)
+    is the run's own skip (Algorithm 1 puts the skip rule in training; the paper does not say
+    how its evaluation acted, so ``action_skip=1``, greedy at every step, is the other choice).
 
     The checkpoint is verified against the run's manifest and directory first
     (``repro.runs.load_run_checkpoint``). Acts exactly as the Table IV evaluation does
@@ -54,11 +58,18 @@ def load_policy(run_dir, checkpoint: int, device: str = "cpu"):
     if not isinstance(checkpoint, numbers.Integral) or isinstance(checkpoint, bool):
         raise TypeError(f"checkpoint must be an int (episodes), got {checkpoint!r}")
     checkpoint = int(checkpoint)
+    if action_skip is not None and (
+        not isinstance(action_skip, numbers.Integral)
+        or isinstance(action_skip, bool)
+        or action_skip < 1
+    ):
+        raise ValueError(f"action_skip must be None or an int >= 1, got {action_skip!r}")
     if torch.device(device).type == "cuda" and not torch.cuda.is_available():
         raise RuntimeError(f"device {device!r}: no CUDA GPU is available on this machine")
     if not (Path(run_dir) / f"checkpoint_{checkpoint}.pt").exists():
         raise FileNotFoundError(missing_checkpoint(run_dir, checkpoint))
     config, net, _meta = load_run_checkpoint(run_dir, checkpoint, device=device)
-    policy = GreedyPolicy(net.eval(), config.agent.history, config.agent.action_skip)
+    skip = config.agent.action_skip if action_skip is None else int(action_skip)
+    policy = GreedyPolicy(net.eval(), config.agent.history, skip)
     policy.config = config
     return policy

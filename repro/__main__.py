@@ -287,7 +287,14 @@ def build_parser() -> argparse.ArgumentParser:
         "the freer side",
     )
     p.add_argument("--checkpoint", type=positive_int, help="with --run: episodes of the checkpoint")
-    p.add_argument("--skip", type=positive_int, default=1, help="with --policy: action skip")
+    p.add_argument("--skip", type=positive_int, help="with --policy: action skip (default 1)")
+    p.add_argument(
+        "--eval-skip",
+        type=positive_int,
+        metavar="K",
+        help="with --run: hold each greedy decision K steps (default: the run's own skip; "
+        "1 = greedy at every step); the file's .json spec records it",
+    )
     p.add_argument("--stage", type=int, help="with --policy: the task's stage (default 1)")
     p.add_argument("--profile", help="with --policy: the task profile (default ideal)")
     p.add_argument("--config", help="with --policy: JSON file whose 'task' object sets the task")
@@ -364,6 +371,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=case_count, default=100, help="cases per evaluation")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--only",
+        action="append",
+        metavar="NAME",
+        help="compute only this condition (repeat for several), e.g. without_skipping: every "
+        "skipping run at each checkpoint, evaluated with skip 1 (default: everything)",
+    )
 
     p = sub.add_parser(
         "status", help="where the grids under a data directory stand (safe beside a running grid)"
@@ -449,8 +463,14 @@ def _add_watch_args(p: argparse.ArgumentParser) -> None:
         "--skip",
         metavar="K",
         type=positive_int,
-        default=1,
         help="heading rule only: hold each decision this many steps (default 1)",
+    )
+    p.add_argument(
+        "--eval-skip",
+        metavar="K",
+        type=positive_int,
+        help="with --run: hold each greedy decision K steps (default: the run's own skip; "
+        "1 = greedy at every step)",
     )
     which = p.add_mutually_exclusive_group()
     which.add_argument(
@@ -505,14 +525,18 @@ def _watch_source(args):
         raise UsageError("--run needs --checkpoint N")
     if args.run is None and args.checkpoint is not None:
         raise UsageError("--checkpoint goes with --run")
-    if args.run is not None and args.skip != 1:
-        raise UsageError("--skip is for --policy heading_rule; a run has its own skip")
+    if args.run is not None and args.skip is not None:
+        raise UsageError("--skip is for --policy heading_rule; a run holds its own skip "
+                         "(or --eval-skip K)")  # fmt: skip
+    if args.run is None and args.eval_skip is not None:
+        raise UsageError("--eval-skip goes with --run; the heading rule takes --skip K")
     cases = list(range(args.episodes)) if args.episodes else [args.case or 0]
     source = policy_source(
         run=args.run,
         checkpoint=args.checkpoint,
         policy=args.policy,
-        skip=args.skip,
+        skip=1 if args.skip is None else args.skip,
+        eval_skip=args.eval_skip,
         stage=args.stage,
         profile=args.profile,
     )
@@ -655,9 +679,11 @@ def cmd_evaluate(args) -> int:
         )
     if args.checkpoint is None:
         raise UsageError("--run needs --checkpoint N")
+    if args.skip is not None:
+        raise UsageError("--skip is for --policy; a run holds its own skip (or --eval-skip K)")
     import torch
 
-    from repro import artifacts
+    from repro import artifacts, numerics
     from repro.evaluate import evaluate_model, make_cases, summarize
     from repro.runs import load_run_checkpoint, missing_checkpoint, verify_recorded
 
@@ -668,18 +694,33 @@ def cmd_evaluate(args) -> int:
         raise UsageError(missing_checkpoint(args.run, args.checkpoint))
     config, net, meta = load_run_checkpoint(args.run, args.checkpoint, device=device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
-    results, _paths = evaluate_model(net, config, cases)
-    out = Path(args.out) if args.out else default_evaluation_path(args)
-    artifacts.atomic_write_csv(out, results)
+    own_skip = config.agent.action_skip
+    skip = own_skip if args.eval_skip is None else args.eval_skip
+    results, _paths = evaluate_model(net, config, cases, action_skip=skip)
+    out = Path(args.out) if args.out else default_evaluation_path(args, skip != own_skip)
+    spec = {
+        "run": str(args.run),
+        "method": config.method,
+        "seed": int(meta["seed"]),
+        "checkpoint": args.checkpoint,
+        "checkpoint_sha256": artifacts.sha256_file(path),
+        "eval_episodes": args.episodes,
+        "action_skip": skip,  # what this evaluation held each decision for
+        "run_action_skip": own_skip,
+        "evaluation_numerics": numerics.EVALUATION_NUMERICS,
+        "csv_sha256": artifacts.atomic_write_csv(out, results),
+    }
+    artifacts.atomic_write_json(out.with_suffix(".json"), spec)
     s = summarize(results)
+    held = f"skip {skip}" + ("" if skip == own_skip else f", not its own {own_skip}")
     print(
-        f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint}: "
+        f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint} ({held}): "
         f"success rate {s['success_rate']:.2f}, "
         f"time to goal {format_time_to_goal(s['time_to_goal_s'])}, "
         f"collisions {s['collision_rate']:.2f} over {args.episodes} cases -> {out}"
     )
     recorded = args.run / f"eval_{args.checkpoint}.csv"
-    if recorded.exists() and args.episodes == config.eval_episodes:
+    if recorded.exists() and args.episodes == config.eval_episodes and skip == own_skip:
         verify_recorded(args.run, recorded.name)
         same = recorded.read_bytes() == out.read_bytes()
         print(f"recorded evaluation {recorded}: {'identical' if same else 'DIFFERENT'}")
@@ -706,10 +747,12 @@ def cache_dir() -> Path:
     return Path(base) / "repro"
 
 
-def default_evaluation_path(args) -> Path:
-    """<run>/evaluations/eval_<ckpt>_<n>.csv; for a run in the repository's committed data/,
-    the same path under ~/.cache/repro/evaluations/ so that trying it changes no data."""
-    name = f"eval_{args.checkpoint}_{args.episodes}.csv"
+def default_evaluation_path(args, other_skip: bool = False) -> Path:
+    """<run>/evaluations/eval_<ckpt>_<n>.csv (``_skip<k>`` before ``.csv`` when evaluated with
+    another skip than the run's own); for a run in the repository's committed data/, the
+    same path under ~/.cache/repro/evaluations/ so that trying it changes no data."""
+    skip = f"_skip{args.eval_skip}" if other_skip else ""
+    name = f"eval_{args.checkpoint}_{args.episodes}{skip}.csv"
     data = _repository_data()
     run = Path(args.run).resolve()
     if data is not None and run.is_relative_to(data):
@@ -761,6 +804,9 @@ def _evaluate_reference_policy(args) -> int:
     from repro import artifacts
     from repro.evaluate import evaluate, make_cases, reference_policy, summarize
 
+    if args.eval_skip is not None:
+        raise UsageError("--eval-skip goes with --run; a reference policy takes --skip K")
+    args.skip = 1 if args.skip is None else args.skip
     cases = make_cases(task, args.episodes, EVAL_SEED)
     policy = reference_policy(args.policy, task, args.skip)
     results, _paths = evaluate(policy, task, cases, EVAL_SEED)
@@ -776,9 +822,14 @@ def _evaluate_reference_policy(args) -> int:
 
 
 def cmd_conditions(args) -> int:
-    from repro.conditions import run_sweep
+    from repro.conditions import condition_names, run_sweep
 
-    n = run_sweep(args.data, args.eval_episodes, args.jobs, progress=not args.no_progress)
+    unknown = sorted(set(args.only or ()) - set(condition_names()))
+    if unknown:
+        raise UsageError(f"--only: unknown condition(s) {unknown}; known: {condition_names()}")
+    n = run_sweep(
+        args.data, args.eval_episodes, args.jobs, progress=not args.no_progress, only=args.only
+    )
     print(f"conditions: {n} evaluation(s) computed, the rest were cached in {args.data}")
     return 0
 

@@ -16,9 +16,15 @@ where ``<source>`` is the data directory the run comes from (``runs`` for the de
 sha256, so a rerun only computes what is missing, not the file computed, or stale (another
 condition definition, checkpoint or version of what the evaluation computes:
 ``repro.numerics.EVALUATION_NUMERICS``).
-The heading rule appears as the methods ``heading_rule`` (skip 1) and
-``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of other training regimes
-(``<data>/ros_gazebo/``, ...) are evaluated too, each under its own source name.
+The reference policies (``REFERENCE_RULES``: the heading rule with skip 1 and 10) appear as
+the methods ``heading_rule`` and ``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of
+other training regimes (``<data>/ros_gazebo/``, ...) are evaluated too, each under its own
+source name.
+
+One more family is not a condition of the list (so not in ``conditions.json``):
+``without_skipping`` (``WITHOUT_SKIPPING``), every run whose method skips, at each of its
+checkpoints, on its own training task, evaluated greedily at every step (skip 1 instead of
+its own); its spec records the ``action_skip`` it used.
 ``repro.report.conditions`` turns the files into ``conditions.csv``/``.md`` and
 ``figures/conditions.png``.
 """
@@ -39,15 +45,34 @@ from repro.config import EVAL_SEED, TaskConfig, task_dict
 from repro.schema import ENV_PROFILE_OPTIONS
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
-HEADING_RULES = {"heading_rule": 1, "heading_rule_skip10": 10}
+# The reference policies of the sweep: method name -> (repro.evaluate.reference_policy, skip).
+REFERENCE_RULES = {
+    "heading_rule": ("heading_rule", 1),
+    "heading_rule_skip10": ("heading_rule", 10),
+}
 
 
 @dataclass(frozen=True)
 class Condition:
     name: str
     description: str
-    task: dict = field(default_factory=dict)  # TaskConfig fields replaced for the evaluation
+    # TaskConfig fields replaced for the evaluation; None: the run's own task, unchanged
+    task: dict | None = field(default_factory=dict)
     random_start: bool = False
+
+
+WITHOUT_SKIPPING = Condition(
+    "without_skipping",
+    "each skipping run on its own training task at every checkpoint, greedy at every step "
+    "(evaluated with skip 1 instead of its own)",
+    task=None,
+)
+SKIPPING_METHODS = ("dqn_gru_skip", "dqn_skip")  # the methods whose skip is not 1
+
+
+def condition_names() -> list[str]:
+    """Every name ``plan``'s ``only`` (``repro conditions --only``) takes."""
+    return [c.name for c in conditions()] + [WITHOUT_SKIPPING.name]
 
 
 def _profile_elements() -> dict[str, dict]:
@@ -110,7 +135,10 @@ REGIME_DEFAULTS = {"stage": 1, "profile": "ideal", **{k: None for k in ENV_PROFI
 
 def evaluation_task(condition: Condition, base: TaskConfig) -> TaskConfig:
     """The task ``condition`` evaluates in: the regime fields from the condition alone
-    (defaults: stage 1, the ideal task), every other field from ``base`` (the run's task)."""
+    (defaults: stage 1, the ideal task), every other field from ``base`` (the run's task);
+    a condition without a task (``WITHOUT_SKIPPING``) evaluates in ``base`` itself."""
+    if condition.task is None:
+        return base
     return dataclasses.replace(base, **{**REGIME_DEFAULTS, **condition.task})
 
 
@@ -123,7 +151,8 @@ class Item:
     method: str
     seed: int
     checkpoint: int
-    run: str | None  # run directory; None for the heading rule
+    run: str | None  # run directory; None for a reference rule
+    action_skip: int | None = None  # held at evaluation; None: the policy's own
 
     def path(self, data: Path) -> Path:
         return (
@@ -159,6 +188,8 @@ def _spec(item: Item, eval_episodes: int, task: TaskConfig) -> dict:
         "eval_episodes": eval_episodes,
         "evaluation_numerics": numerics.EVALUATION_NUMERICS,
     }
+    if item.action_skip is not None:  # only then: the other specs stay what they were
+        spec["action_skip"] = item.action_skip
     if item.run is not None:
         ckpt = Path(item.run) / f"checkpoint_{item.checkpoint}.pt"
         spec["checkpoint_sha256"] = artifacts.sha256_file(ckpt)
@@ -212,7 +243,7 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
         # replaced only its own fields in the run's training task. Such a file is current
         # only where that gave the same task (ideal-task runs, the heading rule, conditions
         # that name stage and profile); the others are recomputed.
-        legacy = dataclasses.replace(base, **item.condition.task)
+        legacy = dataclasses.replace(base, **(item.condition.task or {}))
         return legacy == task and stored == {k: v for k, v in spec.items() if k != "task"}
     return stored == spec
 
@@ -233,22 +264,30 @@ def run_sources(data: Path) -> dict[str, Path]:
 
 
 def plan(data: Path, only: list[str] | None = None) -> list[Item]:
-    """Every (policy, condition): the heading rules, and each finished run at its last
-    checkpoint; ``only`` restricts the conditions to those names (e.g. the smoke test)."""
+    """Every (policy, condition): the reference rules, and each finished run at its last
+    checkpoint; then the ``WITHOUT_SKIPPING`` family. ``only`` restricts the conditions
+    (and the family) to those names (e.g. the smoke test)."""
     from repro.artifacts import read_manifest
 
-    policies = [("baselines", m, 0, 0, None) for m in HEADING_RULES]
+    policies = [("baselines", m, 0, 0, None) for m in REFERENCE_RULES]
+    skipping = []
     for source, runs_dir in run_sources(data).items():
         for manifest_path in sorted(runs_dir.glob("*/seed*/manifest.json")):
             d = manifest_path.parent
             manifest = read_manifest(d)
-            last = max(manifest["config"]["checkpoints"])
-            policies.append((source, manifest["method"], int(manifest["seed"]), int(last), str(d)))
-    chosen = [c for c in conditions() if only is None or c.name in only]
-    unknown = sorted(set(only or ()) - {c.name for c in conditions()})
+            method, seed = manifest["method"], int(manifest["seed"])
+            checkpoints = sorted(int(c) for c in manifest["config"]["checkpoints"])
+            policies.append((source, method, seed, checkpoints[-1], str(d)))
+            if method in SKIPPING_METHODS:
+                skipping += [(source, method, seed, c, str(d), 1) for c in checkpoints]
+    unknown = sorted(set(only or ()) - set(condition_names()))
     if unknown:
         raise ValueError(f"unknown condition(s) {unknown}; see repro.conditions.conditions()")
-    return [Item(c, *p) for c in chosen for p in policies]
+    chosen = [c for c in conditions() if only is None or c.name in only]
+    items = [Item(c, *p) for c in chosen for p in policies]
+    if only is None or WITHOUT_SKIPPING.name in only:
+        items += [Item(WITHOUT_SKIPPING, *p) for p in skipping]
+    return items
 
 
 def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
@@ -257,15 +296,15 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
 
     torch.set_num_threads(1)
     from repro import load_policy
-    from repro.agents.policy import HeadingRule
-    from repro.evaluate import evaluate, make_cases, make_starts
+    from repro.evaluate import evaluate, make_cases, make_starts, reference_policy
 
-    if item.run is None:
-        policy = HeadingRule(HEADING_RULES[item.method])
-    else:
-        policy = load_policy(item.run, item.checkpoint)
     base, seed = _base(item)
     task = evaluation_task(item.condition, base)
+    if item.run is None:
+        name, skip = REFERENCE_RULES[item.method]
+        policy = reference_policy(name, task, skip)
+    else:
+        policy = load_policy(item.run, item.checkpoint, action_skip=item.action_skip)
     cases = make_cases(task, eval_episodes, seed)
     starts = make_starts(task, cases, seed) if item.condition.random_start else None
     results, _paths = evaluate(policy, task, cases, seed, starts=starts)
@@ -290,9 +329,10 @@ def run_sweep(
 
     data = Path(data)
     items = plan(data, only)
-    chosen = [c for c in conditions() if only is None or c.name in only]
+    # The whole fixed list, whatever ``only`` computes: the report reads its conditions (and
+    # their order) from this file, so computing one family must not drop the others.
     artifacts.atomic_write_json(
-        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in chosen]
+        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in conditions()]
     )
     todo = [it for it in items if not _is_current(it, data, eval_episodes)]
     if not todo:

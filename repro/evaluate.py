@@ -6,8 +6,10 @@
   original's first goal (0.6, 0)) from ``RunConfig.eval_seed``, a seed disjoint from
   training seeds. Every method and seed sees the same cases.
 - Policy: greedy (epsilon 0) with the method's own skip rule: a new argmax action when
-  t mod action_skip == 0, else the previous action; dropout off (``GreedyPolicy``). Any
-  other ``Policy`` (e.g. the ``HeadingRule`` reference) is evaluated the same way.
+  t mod action_skip == 0, else the previous action; dropout off (``GreedyPolicy``). The
+  skip at evaluation can be chosen instead (``evaluate_model(..., action_skip=1)``: greedy
+  at every step; ``repro evaluate --eval-skip``). Any other ``Policy`` (e.g. the
+  ``HeadingRule`` reference) is evaluated the same way.
 - An episode ends at the first goal (success), a collision, or the time limit (50 s).
 - Success rate = successes / cases; time to goal = mean simulated time of the successful
   cases (simulated seconds: steps x 0.2 s, latency included under the ROS-Gazebo profile).
@@ -133,10 +135,12 @@ def make_env(task: TaskConfig, seed: int):
 
 
 def evaluate_model(
-    net: StackedQNetwork, config: RunConfig, cases: np.ndarray
+    net: StackedQNetwork, config: RunConfig, cases: np.ndarray, action_skip: int | None = None
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The Table IV evaluation of a one-model network trained with ``config``."""
-    policy = GreedyPolicy(net, config.agent.history, config.agent.action_skip)
+    """The Table IV evaluation of a one-model network trained with ``config``, holding each
+    decision ``action_skip`` steps (None: the method's own skip, as training did)."""
+    skip = config.agent.action_skip if action_skip is None else action_skip
+    policy = GreedyPolicy(net, config.agent.history, skip)
     return evaluate(policy, config.task, cases, config.eval_seed)
 
 

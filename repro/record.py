@@ -93,10 +93,12 @@ def policy_source(
     skip: int = 1,
     stage: int | None = None,
     profile: str | None = None,
+    eval_skip: int | None = None,
 ) -> Source:
     """A checkpoint's greedy policy (``run``, ``checkpoint``) or the heading rule.
 
-    ``stage`` and ``profile`` override the task the policy is evaluated on.
+    ``stage`` and ``profile`` override the task the policy is evaluated on; ``eval_skip``
+    the steps a run's policy holds each decision (None: the run's own skip).
     """
     from repro.config import RunConfig
 
@@ -107,9 +109,11 @@ def policy_source(
             raise ValueError("--run needs --checkpoint")
         from repro.artifacts import sha256_file
 
-        p = repro.load_policy(run, checkpoint)
+        p = repro.load_policy(run, checkpoint, action_skip=eval_skip)
         config = p.config
         label = f"{config.method} {Path(run).name}, checkpoint {checkpoint}"
+        if p.action_skip != config.agent.action_skip:
+            label += f", evaluated with skip {p.action_skip}"
         digest = sha256_file(Path(run) / f"checkpoint_{checkpoint}.pt")
         source = Source(p, config.task, config.eval_seed, label, digest)
     elif policy == HEADING_RULE:
@@ -343,6 +347,7 @@ def gif_provenance(source: Source, finals: list[Frame]) -> dict:
     return {
         "label": source.label,
         "checkpoint_sha256": source.checkpoint_sha256,
+        "action_skip": source.policy.action_skip,  # held at evaluation
         "cases": [{"case": f.case, "steps": f.step, "outcome": f.outcome} for f in finals],
     }
 

@@ -331,3 +331,64 @@ def test_figures_says_what_it_wrote(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert f"1 files in {tmp_path / 'f'}, 2 files in {tmp_path / 't'}" in out
     assert "1 warning(s) above" in out
+
+
+# Skipping at evaluation (issue 29): the skip a trained policy holds is an explicit choice.
+
+SKIP_RUN = ROOT / "data" / "runs" / "dqn_gru_skip" / "seed0"
+
+
+@pytest.mark.skipif(not SKIP_RUN.exists(), reason="no committed skipping run")
+def test_load_policy_holds_the_runs_skip_unless_told_another():
+    import repro
+
+    assert repro.load_policy(SKIP_RUN, 500).action_skip == 10  # the run's own
+    assert repro.load_policy(SKIP_RUN, 500, action_skip=1).action_skip == 1
+    for bad in (0, -1, 1.5, True, "1"):
+        with pytest.raises(ValueError, match="action_skip must be None or an int >= 1"):
+            repro.load_policy(SKIP_RUN, 500, action_skip=bad)
+
+
+@pytest.mark.skipif(not SKIP_RUN.exists(), reason="no committed skipping run")
+def test_evaluate_eval_skip_records_the_skip_it_used(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("REPRO_UPDATE", raising=False)
+    argv = ["evaluate", "--run", str(SKIP_RUN), "--checkpoint", "3000", "--episodes", "4"]
+    assert main(argv) == 0
+    assert main(argv + ["--eval-skip", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "(skip 10)" in out and "(skip 1, not its own 10)" in out
+    d = tmp_path / "repro" / "evaluations" / "data/runs/dqn_gru_skip/seed0"
+    own, one = d / "eval_3000_4.csv", d / "eval_3000_4_skip1.csv"
+    spec_own = json.loads(own.with_suffix(".json").read_text())
+    spec_one = json.loads(one.with_suffix(".json").read_text())
+    assert (spec_own["action_skip"], spec_own["run_action_skip"]) == (10, 10)
+    assert (spec_one["action_skip"], spec_one["run_action_skip"]) == (1, 10)
+    # The default is the run's own skip: the recorded Table IV evaluation, case for case.
+    recorded = pd.read_csv(SKIP_RUN / "eval_3000.csv").head(4)
+    pd.testing.assert_frame_equal(pd.read_csv(own), recorded)
+    assert not pd.read_csv(one).equals(recorded)  # another policy's behaviour
+
+
+def test_eval_skip_and_skip_each_go_with_their_own_source(capsys):
+    run = str(SKIP_RUN)
+    for argv, expected in [
+        (
+            ["evaluate", "--policy", "heading_rule", "--eval-skip", "1"],
+            "--eval-skip goes with --run",
+        ),
+        (
+            ["evaluate", "--run", run, "--checkpoint", "500", "--skip", "1"],
+            "--skip is for --policy",
+        ),
+        (["record", "--policy", "heading_rule", "--eval-skip", "1", "--out", "a.gif"], "--run"),
+        (
+            ["record", "--run", run, "--checkpoint", "500", "--skip", "2", "--out", "a.gif"],
+            "--skip",
+        ),
+        (["evaluate", "--run", run, "--checkpoint", "500", "--eval-skip", "0"], "0"),
+        (["conditions", "--only", "no_such"], "unknown condition"),
+    ]:
+        code, err = run_main(argv, capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and expected in lines[0], (argv, err)

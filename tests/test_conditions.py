@@ -216,3 +216,42 @@ def test_conditions_figure_has_one_legend_outside_and_intervals(tmp_path):
         assert any(np.allclose([seg[0][0], seg[1][0]], [0.4, 0.8]) for seg in segments)
     finally:
         plt.close(fig)
+
+
+def test_the_without_skipping_family_evaluates_each_checkpoint_of_a_skipping_run_with_skip_1(
+    tmp_path,
+):
+    from repro import load_policy
+    from repro.evaluate import evaluate, make_cases
+
+    tiny = dict(episodes=2, checkpoints=(1, 2), eval_episodes=2, snapshot_every=1)
+    train(make_run_config("dqn_skip", **tiny), [0], tmp_path / "runs", progress=False)
+    train(make_run_config("dqn", **tiny), [0], tmp_path / "runs", progress=False)
+    items = C.plan(tmp_path, only=["without_skipping"])
+    # the skipping run only, at every checkpoint, greedy at every step
+    assert [(i.method, i.checkpoint, i.action_skip) for i in items] == [
+        ("dqn_skip", 1, 1),
+        ("dqn_skip", 2, 1),
+    ]
+    assert (
+        C.run_sweep(tmp_path, eval_episodes=3, jobs=1, progress=False, only=["without_skipping"])
+        == 2
+    )
+    assert (
+        C.run_sweep(tmp_path, eval_episodes=3, jobs=1, progress=False, only=["without_skipping"])
+        == 0
+    )
+    # computing one family keeps the whole fixed list of conditions for the report
+    listed = json.loads((tmp_path / "conditions" / "conditions.json").read_text())
+    assert [c["name"] for c in listed] == [c.name for c in C.conditions()]
+    f = tmp_path / "conditions/without_skipping/runs/dqn_skip/seed0/eval_2.csv"
+    spec = json.loads(f.with_suffix(".json").read_text())
+    assert spec["action_skip"] == 1 and spec["condition"]["task"] is None
+    run = tmp_path / "runs" / "dqn_skip" / "seed0"
+    policy = load_policy(run, 2, action_skip=1)
+    task = policy.config.task
+    assert spec["task"] == json.loads(json.dumps(C.task_dict(task)))  # the run's own task
+    cases = make_cases(task, 3, policy.config.eval_seed)
+    expected, _ = evaluate(policy, task, cases, policy.config.eval_seed)
+    atomic_write_csv(tmp_path / "direct.csv", expected)
+    assert f.read_bytes() == (tmp_path / "direct.csv").read_bytes()
