@@ -203,3 +203,61 @@ def test_all_equal_seeds_give_no_difference_without_calling_scipy():
         assert all(np.isnan(stats.welch([0.97] * 5, [0.97] * 5)))
         rows = _family("C1", "success_rate", 3000, {m: np.full(5, 0.97) for m in K}, True)
     assert {r["verdict"] for r in rows} == {"no difference (every seed equal)"}
+
+
+def test_every_row_names_its_endpoint_its_family_and_the_primary_test_decides(tmp_path):
+    from repro.report import stats
+
+    ds = load(make_data(tmp_path / "data", seeds=(0, 1, 2, 3, 4, 5)))
+    table = claims_table(ds, per_seed_eval(ds))
+    c1 = table[table["claim"] == "C1"]
+    assert set(c1.loc[c1["episodes"] == 3000, "endpoint"]) == {"primary"}
+    assert set(c1.loc[c1["episodes"] != 3000, "endpoint"]) == {"exploratory"}
+    assert set(table.loc[table["measure"].str.startswith("std of"), "endpoint"]) == {"exploratory"}
+    # one family per row, and within it both tests are Holm-corrected over the same pairs
+    for _family_name, g in table.groupby("family"):
+        assert list(g["p_holm"]) == pytest.approx(list(stats.holm(g["p"])), nan_ok=True)
+        assert list(g["p_permutation_holm"]) == pytest.approx(
+            list(stats.holm(g["p_permutation"])), nan_ok=True
+        )
+    row = c1[(c1["episodes"] == 3000) & (c1["worse"] == "dqn")].iloc[0]
+    a = per_seed_eval(ds).query("method == 'dqn_gru_skip' and episodes == 3000")["success_rate"]
+    b = per_seed_eval(ds).query("method == 'dqn' and episodes == 3000")["success_rate"]
+    assert row["p_permutation"] == pytest.approx(stats.permutation_test(a, b))
+
+
+def test_a_verdict_near_alpha_is_borderline_not_null():
+    from repro.report.claims import _verdict
+
+    a, b = np.array([0.9, 0.8, 0.85]), np.array([0.5, 0.6, 0.55])
+    # the case: the primary (permutation) below 0.05, Welch's Holm p at 0.051
+    assert _verdict(True, 0.03, a, b, p_other=0.051) == "borderline, paper's direction"
+    assert _verdict(True, 0.06, a, b, p_other=0.2) == "borderline, paper's direction"
+    assert _verdict(True, 0.2, a, b, p_other=0.3) == "paper's direction, not significant"
+    assert _verdict(False, 0.01, a, b, p_other=0.02) == "contradicted"
+
+
+def test_paired_time_to_goal_compares_the_cases_both_solve():
+    import pandas as pd
+
+    from repro.report.claims import paired_time_differences
+
+    def ev(success, times):
+        return pd.DataFrame({"case": range(4), "success": success, "time_to_goal_s": times})
+
+    nan = float("nan")
+    cases = {
+        "a": {
+            (0, 10): ev([1, 1, 0, 1], [5.0, 6.0, nan, 30.0]),
+            (1, 10): ev([0, 0, 0, 0], [nan] * 4),
+        },
+        "b": {
+            (0, 10): ev([1, 0, 1, 1], [4.0, nan, 9.0, 20.0]),
+            (1, 10): ev([1, 1, 1, 1], [1.0] * 4),
+        },
+    }
+    d = paired_time_differences(cases, "a", "b", 10)
+    # seed 0: cases 0 and 3 both solved; seed 1: none in common (left out)
+    assert list(d["seed"]) == [0] and d["cases"].item() == 2
+    assert d["a"].item() == pytest.approx(17.5) and d["b"].item() == pytest.approx(12.0)
+    assert d["diff"].item() == pytest.approx(5.5)

@@ -148,16 +148,11 @@ def test_table_columns_and_values(full):
             assert row.time_to_goal_s == pytest.approx(np.mean(times), abs=1e-6)
             assert row.success_rate_ci_low <= row.success_rate <= row.success_rate_ci_high
             assert row.time_to_goal_ci_low <= row.time_to_goal_s <= row.time_to_goal_ci_high
-            # The CI is scipy's bootstrap with the fixed seed, not a hand-made one.
-            ref = sps.bootstrap(
-                (np.array(vals),),
-                np.mean,
-                n_resamples=9999,
-                method="percentile",
-                rng=np.random.default_rng(0),
-            ).confidence_interval
-            assert row.success_rate_ci_low == pytest.approx(ref.low, abs=1e-6)
-            assert row.success_rate_ci_high == pytest.approx(ref.high, abs=1e-6)
+            # The CI is scipy's t-interval over seeds, not a hand-made one (issue 29: the
+            # percentile bootstrap covers about 85% at 5 seeds).
+            low, high = sps.t.interval(0.95, len(vals) - 1, loc=np.mean(vals), scale=sps.sem(vals))
+            assert row.success_rate_ci_low == pytest.approx(low, abs=1e-6)
+            assert row.success_rate_ci_high == pytest.approx(high, abs=1e-6)
     r = table[(table.method == "dqn_gru_skip") & (table.episodes == 3000)].iloc[0]
     assert r.paper_success_rate == pytest.approx(0.87)
     assert r.paper_time_to_goal_s == pytest.approx(7.3)
@@ -492,3 +487,48 @@ def test_trajectories_draw_the_stages_cylinders(stage, cylinders, rings):
         radii = sorted(c.radius for c in circles if not c.get_fill())
         assert radii == pytest.approx([0.6 * 2**0.5 - 0.15, 0.6 * 2**0.5 + 0.15])
     plt.close(fig)
+
+
+def test_the_runs_evaluated_without_skipping_are_marked_rows_and_claims(tmp_path):
+    # The sweep's without_skipping family (here: dqn_gru_skip's own evaluations with every
+    # case solved 1 s faster, standing in for skip 1) is read from data/conditions/.
+    from repro.report import load
+    from repro.report.claims import claims_table, without_skipping_key
+    from repro.report.conditions import without_skipping_cases, without_skipping_per_seed
+    from repro.report.tables import per_seed_eval
+
+    data = make_data(tmp_path / "data", seeds=(0, 1, 2, 3, 4))
+    family = data / "conditions" / "without_skipping" / "runs" / "dqn_gru_skip"
+    for s in range(5):
+        for c in CHECKPOINTS:
+            ev = pd.read_csv(data / "runs" / "dqn_gru_skip" / f"seed{s}" / f"eval_{c}.csv")
+            ev["time_to_goal_s"] = ev["time_to_goal_s"] - 1.0
+            (family / f"seed{s}").mkdir(parents=True, exist_ok=True)
+            ev.to_csv(family / f"seed{s}" / f"eval_{c}.csv", index=False)
+    cases = without_skipping_cases(data)
+    key = without_skipping_key("dqn_gru_skip")
+    assert set(cases) == {key} and len(cases[key]) == 5 * len(CHECKPOINTS)
+    seeds = without_skipping_per_seed(cases)
+    ds = load(data)
+    own = per_seed_eval(ds).query("method == 'dqn_gru_skip'").set_index(["episodes", "seed"])
+    mine = seeds.set_index(["episodes", "seed"]).loc[own.index]
+    assert list(mine["success_rate"]) == list(own["success_rate"])
+    assert list(mine["time_to_goal_s"]) == pytest.approx(list(own["time_to_goal_s"] - 1.0))
+    table = claims_table(ds, per_seed_eval(ds), seeds, cases)
+    rows = table[table["better"] == key]
+    assert set(rows["worse"]) == {"dqn_gru", "dqn"}
+    assert set(rows["endpoint"]) == {"primary", "exploratory"}
+    assert rows["family"].nunique() == 3 * len(CHECKPOINTS)  # C1, C2, paired C2 per checkpoint
+    out = tmp_path / "out"
+    make_all(data, out / "figures", out / "paper_tables")
+    md = (out / "paper_tables" / "table_iv.md").read_text()
+    assert md.count(", evaluated without skipping |") == len(CHECKPOINTS)
+    short = (out / "paper_tables" / "short_answer.md").read_text()
+    assert "`dqn_gru_skip, evaluated without skipping` > `dqn_gru`" in short
+
+
+def test_a_cell_where_every_seed_is_equal_says_so_instead_of_a_zero_width_interval():
+    from repro.report.tables import fmt_ci
+
+    assert fmt_ci(100.0, 100.0, ".1f") == " (every seed)"
+    assert fmt_ci(90.0, 99.5, ".1f") == " [90.0, 99.5]"

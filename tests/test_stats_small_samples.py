@@ -42,3 +42,42 @@ def test_coverage_at_five_seeds_t_interval_holds_percentile_bootstrap_falls_shor
     boot = lambda v: stats.bootstrap_ci(v, n_resamples=999)  # noqa: E731
     boot_cov = stats.coverage(boot, normal, 0.7, n=5, trials=600)
     assert boot_cov < 0.91  # the percentile bootstrap covers about 85% at n = 5
+
+
+def test_the_reported_coverage_is_measured_and_the_t_interval_beats_the_bootstrap():
+    c = stats.interval_coverage(5)
+    assert abs(c["t_normal"] - 0.95) < 0.015
+    assert c["bootstrap_normal"] < c["t_normal"] - 0.05  # about 85% vs 95%
+    assert c["bootstrap_skewed"] < c["t_skewed"]
+
+
+def test_cohens_d_is_shown_only_above_the_pooled_sd_floor():
+    # 1.00 vs 0.99 in every seed but one: a pooled SD of ~0.005, d ~ 2; meaningless
+    a, b = [1.0] * 5, [0.99, 0.99, 0.99, 0.99, 0.98]
+    d, note = stats.cohens_d_shown("success_rate", a, b)
+    assert math.isnan(d) and "< floor 0.02" in note
+    assert stats.cohens_d(a, b) > 4  # what the table showed before
+    a, b = [0.9, 0.8, 0.95, 0.7, 0.85], [0.5, 0.6, 0.4, 0.55, 0.65]
+    d, note = stats.cohens_d_shown("success_rate", a, b)
+    assert d == pytest.approx(stats.cohens_d(a, b)) and note == ""
+    assert stats.pooled_sd(a, b) == pytest.approx(
+        math.sqrt((np.var(a, ddof=1) + np.var(b, ddof=1)) / 2)
+    )
+    # other measures: 1% of the larger mean
+    assert stats.d_floor("collision fraction", [100.0, 101], [50.0, 51]) == pytest.approx(1.005)
+
+
+def test_the_sign_flip_test_enumerates_every_pattern():
+    # all five differences positive: only the observed pattern and its mirror are as extreme
+    assert stats.sign_flip_test([1.0, 2.0, 3.0, 4.0, 5.0]) == pytest.approx(2 / 32)
+    ref = sps.permutation_test(
+        ([1.0, -0.5, 2.0, 0.3],), np.mean, permutation_type="samples", n_resamples=np.inf
+    )
+    assert stats.sign_flip_test([1.0, -0.5, 2.0, 0.3]) == pytest.approx(ref.pvalue)
+
+
+def test_borderline_is_near_alpha_or_where_the_tests_disagree():
+    assert stats.is_borderline(0.051, 0.2)
+    assert stats.is_borderline(0.03, 0.051)  # e.g. permutation 0.03, Welch 0.051
+    assert not stats.is_borderline(0.01, 0.02) and not stats.is_borderline(0.3, 0.4)
+    assert not stats.is_borderline(float("nan"), 0.01)

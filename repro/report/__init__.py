@@ -41,6 +41,7 @@ from repro.report.tables import (
     table_iv,
     table_iv_csv,
     table_iv_markdown,
+    without_skipping_table,
 )
 
 __all__ = ["Dataset", "load", "make_all", "stats"]
@@ -175,15 +176,28 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     table = table_iv(ds, per_seed)
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
-    references = conditions.reference_rows(
-        reference_data_dir(data_dir), reference_condition(data_dir)
-    )
-    atomic_write_text(
-        tables_dir / "table_iv.md", table_iv_markdown(ds, table, per_seed, warnings, references)
-    )
-    claims = claims_table(ds, per_seed)
     name = reference_condition(data_dir)
-    collected.append(regimes.Regime(name, ds, per_seed, claims, references))
+    references = conditions.reference_rows(reference_data_dir(data_dir), name)
+    # The skipping runs evaluated with skip 1 (the sweep's without_skipping family).
+    no_skip_cases = conditions.without_skipping_cases(data_dir)
+    no_skip_seeds = conditions.without_skipping_per_seed(no_skip_cases)
+    atomic_write_text(
+        tables_dir / "table_iv.md",
+        table_iv_markdown(
+            ds,
+            table,
+            per_seed,
+            warnings,
+            references,
+            without_skipping_table(no_skip_seeds),
+            no_skip_seeds,
+        ),
+    )
+    claims = claims_table(ds, per_seed, no_skip_seeds, no_skip_cases)
+    rule_cases = conditions.reference_cases(reference_data_dir(data_dir), name, "heading_rule")
+    collected.append(
+        regimes.Regime(name, ds, per_seed, claims, references, rule_cases, no_skip_cases)
+    )
     attribution = attribution_table(ds, per_seed)
     claims_text = claims_markdown(claims)
     if len(attribution):

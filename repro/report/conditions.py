@@ -2,7 +2,7 @@
 
 Reads ``<data>/conditions/`` (written by ``repro.conditions``: one evaluation CSV per policy
 and condition, and ``conditions.json``, the fixed list in order). Per (condition, method,
-checkpoint): the mean over seeds of the per-seed success rate with a 95% bootstrap CI over
+checkpoint): the mean over seeds of the per-seed success rate with a 95% t-interval over
 seeds, the mean time to goal of the successful cases, and the collision and time-out rates.
 """
 
@@ -19,7 +19,7 @@ import pandas as pd
 from repro.artifacts import CorruptFileError
 from repro.report import stats
 from repro.report.data import read_csv_checked
-from repro.report.tables import BOOTSTRAP_SEED, csv_text
+from repro.report.tables import csv_text
 from repro.schema import EVAL_COLUMNS, method_label, method_sort_key
 
 COLUMNS = [
@@ -190,7 +190,7 @@ def conditions_table(data_dir: str | Path, seeds: pd.DataFrame | None = None) ->
                     **dict(
                         zip(
                             ("success_rate_ci_low", "success_rate_ci_high"),
-                            stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
+                            stats.t_interval(sr),
                             strict=True,
                         )
                     ),
@@ -306,7 +306,7 @@ def _policy_style(method: str) -> dict:
 
 def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
     """One panel per training regime, one row per condition: each policy's mean success rate
-    over seeds (marker) with its 95% bootstrap CI over seeds (bar); one legend for all."""
+    over seeds (marker) with its 95% t-interval over seeds (bar); one legend for all."""
     import matplotlib.pyplot as plt
 
     from repro.report.regimes import regime_title
@@ -350,9 +350,67 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
     fig.suptitle(
         "Conditions sweep (evaluation only): success rate on 100 fixed cases per condition; "
         "trained runs at their last checkpoint\n"
-        "marker: mean over seeds, bar: 95% bootstrap CI over seeds; dashed line: "
+        "marker: mean over seeds, bar: 95% t-interval over seeds; dashed line: "
         f"{WEAK_RULE:.0%} success, below which conditions.md counts the heading rule as failing; "
         "'except X': the paper's loop with X as in the ideal task",
         fontsize=9,
     )
     return fig
+
+
+def _source_of(data_dir: str | Path) -> tuple[Path, str]:
+    """(the data directory the sweep lives in, the sweep's source name of ``data_dir``'s
+    grid): ``runs`` for the default grid, the regime's directory name for a regime."""
+    from repro.report import reference_data_dir
+
+    root = reference_data_dir(data_dir)
+    return root, ("runs" if Path(root) == Path(data_dir) else Path(data_dir).name)
+
+
+def without_skipping_cases(data_dir: str | Path) -> dict[str, dict[tuple[int, int], pd.DataFrame]]:
+    """The ``without_skipping`` family of ``data_dir``'s grid (``repro.conditions``): each
+    skipping run at each checkpoint evaluated with skip 1, as {claims.without_skipping_key
+    (method): {(seed, checkpoint): case rows}}; empty when not computed."""
+    from repro.conditions import WITHOUT_SKIPPING
+    from repro.report.claims import without_skipping_key
+
+    root, source = _source_of(data_dir)
+    found: dict = {}
+    base = Path(root) / "conditions" / WITHOUT_SKIPPING.name / source
+    for f in sorted(base.glob("*/seed*/eval_*.csv")):
+        _check_against_spec(f)
+        key = without_skipping_key(f.parent.parent.name)
+        seed, ckpt = int(f.parent.name[4:]), int(f.stem.split("_")[1])
+        found.setdefault(key, {})[(seed, ckpt)] = read_csv_checked(f, EVAL_COLUMNS)
+    return found
+
+
+def without_skipping_per_seed(cases: dict) -> pd.DataFrame:
+    """``without_skipping_cases`` as per-seed rows like ``tables.per_seed_eval``'s."""
+    rows = []
+    for method, evals in cases.items():
+        for (seed, ckpt), ev in sorted(evals.items()):
+            ok = ev["success"].to_numpy(dtype=float) == 1
+            times = ev["time_to_goal_s"].to_numpy(dtype=float)[ok]
+            rows.append(
+                {
+                    "method": method,
+                    "episodes": ckpt,
+                    "seed": seed,
+                    "cases": len(ev),
+                    "successes": int(ok.sum()),
+                    "success_rate": ok.mean() if len(ev) else math.nan,
+                    "time_to_goal_s": float(times.mean()) if times.size else math.nan,
+                }
+            )
+    cols = ["method", "episodes", "seed", "cases", "successes", "success_rate", "time_to_goal_s"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def reference_cases(data_dir: str | Path, condition: str, method: str) -> pd.DataFrame | None:
+    """The case rows of the reference rule ``method`` under ``condition`` (None: not swept)."""
+    f = Path(data_dir) / "conditions" / condition / "baselines" / method / "seed0" / "eval_0.csv"
+    if not f.exists():
+        return None
+    _check_against_spec(f)
+    return read_csv_checked(f, EVAL_COLUMNS)

@@ -166,8 +166,8 @@ def success_figure(
     references=None,
     regime: str | None = None,
 ):
-    """Success rate and time to goal vs training episodes: mean over seeds with 95% bootstrap
-    CI bars, per-seed dots, the paper's Table IV values (dashed, hollow markers), and the
+    """Success rate and time to goal vs training episodes: mean over seeds with 95% t-interval
+    bars, per-seed dots, the paper's Table IV values (dashed, hollow markers), and the
     heading rule's values as horizontal reference lines (``references``, not learned)."""
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 5.0), layout="constrained")
     for r in [] if references is None else references.itertuples(index=False):
@@ -259,7 +259,7 @@ def success_figure(
     fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=7)
     fig.suptitle(
         titled("Evaluation after training", regime)
-        + ": mean over seeds with 95% percentile bootstrap CI over seeds (bars), seeds (dots)",
+        + ": mean over seeds with 95% t-interval over seeds (bars), seeds (dots)",
         fontsize=10,
     )
     return fig

@@ -12,6 +12,7 @@ Welch's t-test is shown beside it. The interval of a mean over seeds is the t-in
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Sequence
@@ -240,3 +241,102 @@ def coverage(
         low, high = interval(sampler(rng, n))
         hits += low <= true_mean <= high
     return hits / trials
+
+
+def pooled_sd(a: Sequence[float], b: Sequence[float]) -> float:
+    """The pooled SD over seeds (ddof=1) of two groups, Cohen's d's denominator; nan if
+    either group has fewer than 2 values."""
+    x, y = _clean(a), _clean(b)
+    if x.size < 2 or y.size < 2:
+        return math.nan
+    var = ((x.size - 1) * x.var(ddof=1) + (y.size - 1) * y.var(ddof=1)) / (x.size + y.size - 2)
+    return math.sqrt(var)
+
+
+# Cohen's d is shown only where the pooled SD over seeds is at least this (in the measure's
+# units): below, a group has (almost) no spread and d is a ratio of rounding noise.
+D_FLOOR = {
+    "success_rate": 0.02,  # two cases of the 100
+    "time_to_goal_s": 0.2,  # one control step
+}
+D_FLOOR_RELATIVE = 0.01  # any other measure: 1% of the larger |mean| of the two groups
+
+
+def d_floor(measure: str, a: Sequence[float], b: Sequence[float]) -> float:
+    """The pooled-SD floor below which ``cohens_d_shown`` gives no d for ``measure``."""
+    if measure in D_FLOOR:
+        return D_FLOOR[measure]
+    x, y = _clean(a), _clean(b)
+    means = [abs(v.mean()) for v in (x, y) if v.size]
+    return D_FLOOR_RELATIVE * max(means) if means else math.nan
+
+
+def cohens_d_shown(measure: str, a: Sequence[float], b: Sequence[float]) -> tuple[float, str]:
+    """(Cohen's d, "") where the pooled SD reaches ``d_floor``, else (nan, why not)."""
+    sd, floor = pooled_sd(a, b), d_floor(measure, a, b)
+    if not math.isfinite(sd):
+        return (math.nan, "fewer than 2 seeds")
+    if not sd >= floor:
+        return (math.nan, f"pooled SD {sd:.2g} < floor {floor:.2g}")
+    return (cohens_d(a, b), "")
+
+
+def sign_flip_test(differences: Sequence[float]) -> float:
+    """Exact two-sided sign-flip (paired permutation) test of mean(differences) = 0: the
+    fraction of the 2^n sign patterns whose |mean| is at least the observed one (ties within
+    1e-12 count). nan with fewer than 2 values; n is the number of seed pairs (<= 20)."""
+    from itertools import product
+
+    d = _clean(differences)
+    if d.size < 2:
+        return math.nan
+    if d.size > 20:
+        raise ValueError(f"sign_flip_test enumerates 2^n patterns; n = {d.size} > 20")
+    signs = np.array(list(product((1.0, -1.0), repeat=d.size)))
+    means = np.abs(signs @ d) / d.size
+    return float((means >= abs(d.mean()) - 1e-12).mean())
+
+
+# Verdicts: the primary test (``PRIMARY_TEST``) decides; "borderline" where its Holm p is in
+# [ALPHA, BORDERLINE_BELOW) or the other test falls on the other side of ALPHA.
+ALPHA = 0.05
+BORDERLINE_BELOW = 0.10
+
+
+def is_borderline(p_primary: float, p_other: float) -> bool:
+    """Near ``ALPHA``: the primary p in [ALPHA, BORDERLINE_BELOW), or the two tests disagree
+    about ALPHA (one below, one not)."""
+    if not math.isfinite(p_primary):
+        return False
+    if ALPHA <= p_primary < BORDERLINE_BELOW:
+        return True
+    return math.isfinite(p_other) and (p_primary < ALPHA) != (p_other < ALPHA)
+
+
+def _normal_sampler(rng, n):
+    return rng.normal(0.7, 0.05, n)
+
+
+def _skewed_sampler(rng, n):
+    # success rates piled up near the ceiling: 1 - Exponential(mean 0.05), mean 0.95
+    return 1.0 - rng.exponential(0.05, n)
+
+
+COVERAGE_TRIALS = 2000
+
+
+@functools.cache
+def interval_coverage(n: int) -> dict[str, float]:
+    """The 95% intervals' measured coverage at ``n`` seeds (``coverage``, fixed seeds): the
+    t-interval the tables show, and the percentile bootstrap they used before, on normal
+    data (mean 0.7, SD 0.05) and on data skewed toward a ceiling (1 - Exp(0.05), mean 0.95).
+    The bootstrap uses 999 resamples and a quarter of the trials (it is slow)."""
+    boot = lambda v: bootstrap_ci(v, n_resamples=999)  # noqa: E731
+    out = {}
+    for name, sampler, mean in (
+        ("normal", _normal_sampler, 0.7),
+        ("skewed", _skewed_sampler, 0.95),
+    ):
+        out[f"t_{name}"] = coverage(t_interval, sampler, mean, n, COVERAGE_TRIALS)
+        out[f"bootstrap_{name}"] = coverage(boot, sampler, mean, n, COVERAGE_TRIALS // 4)
+    return out

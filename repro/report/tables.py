@@ -41,7 +41,6 @@ TABLE_IV_COLUMNS = [
 ]
 
 CSV_FLOAT_FORMAT = "%.6f"
-BOOTSTRAP_SEED = 0
 
 
 def per_seed_eval(ds: Dataset) -> pd.DataFrame:
@@ -79,24 +78,25 @@ def per_seed_eval(ds: Dataset) -> pd.DataFrame:
 
 
 def seed_summary(per_seed: pd.DataFrame) -> dict:
-    """``SEED_SUMMARY_COLUMNS`` of some per-seed rows: means over seeds and 95% percentile-
-    bootstrap CIs over seeds (fixed seed); seeds without a success have no time to goal."""
+    """``SEED_SUMMARY_COLUMNS`` of some per-seed rows: means over seeds and 95% t-intervals
+    over seeds (``stats.t_interval``; its coverage at this many seeds is measured by
+    ``stats.interval_coverage``); seeds without a success have no time to goal."""
     sr = per_seed["success_rate"].to_numpy(dtype=float)
     tt = per_seed["time_to_goal_s"].to_numpy(dtype=float)
     tt = tt[np.isfinite(tt)]
     values = [
         len(per_seed),
         float(sr.mean()) if sr.size else math.nan,
-        *stats.bootstrap_ci(sr, seed=BOOTSTRAP_SEED),
+        *stats.t_interval(sr),
         float(tt.mean()) if tt.size else math.nan,
-        *stats.bootstrap_ci(tt, seed=BOOTSTRAP_SEED),
+        *stats.t_interval(tt),
     ]
     return dict(zip(SEED_SUMMARY_COLUMNS, values, strict=True))
 
 
 def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
     """Table IV rows (method x checkpoint, columns ``TABLE_IV_COLUMNS``): means over seeds and
-    95% percentile-bootstrap CIs over seeds (``stats.bootstrap_ci``, fixed seed)."""
+    95% t-intervals over seeds (``seed_summary``)."""
     if per_seed is None:
         per_seed = per_seed_eval(ds)
     rows = []
@@ -117,6 +117,36 @@ def table_iv(ds: Dataset, per_seed: pd.DataFrame | None = None) -> pd.DataFrame:
     return frame.astype({"episodes": int, "seeds": int})
 
 
+NO_SKIP_SUFFIX = ", evaluated without skipping"  # claims.without_skipping_key's
+
+
+def row_label(method: str) -> str:
+    """A Table IV row's method: its label, marked when evaluated without skipping."""
+    if method.endswith(NO_SKIP_SUFFIX):
+        return method_label(method.removesuffix(NO_SKIP_SUFFIX)) + NO_SKIP_SUFFIX
+    return method_label(method)
+
+
+def without_skipping_table(per_seed: pd.DataFrame) -> pd.DataFrame:
+    """Table IV rows (``TABLE_IV_COLUMNS``, no paper values) of the runs evaluated without
+    skipping (``conditions.without_skipping_per_seed``), per method and checkpoint."""
+    rows = []
+    for method in sorted(set(per_seed["method"]), key=lambda m: method_sort_key(
+            m.removesuffix(NO_SKIP_SUFFIX))):  # fmt: skip
+        for ckpt in sorted(set(per_seed.loc[per_seed["method"] == method, "episodes"])):
+            sel = per_seed[(per_seed["method"] == method) & (per_seed["episodes"] == ckpt)]
+            rows.append(
+                {
+                    "method": method,
+                    "episodes": int(ckpt),
+                    **seed_summary(sel),
+                    "paper_success_rate": math.nan,
+                    "paper_time_to_goal_s": math.nan,
+                }
+            )
+    return pd.DataFrame(rows, columns=TABLE_IV_COLUMNS)
+
+
 def csv_text(frame: pd.DataFrame) -> str:
     """CSV text with a fixed float format and empty cells for NaN (byte-stable)."""
     buf = io.StringIO()
@@ -129,8 +159,9 @@ def table_iv_csv(frame: pd.DataFrame) -> str:
 
 
 def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
-    """Welch tests of per-seed success rates at ``checkpoint`` for the paper's three pairs
-    (a vs b, sign: b - a), Holm-adjusted over the three; Cohen's d, probability of improvement
+    """Welch and exact permutation tests of per-seed success rates at ``checkpoint`` for the
+    paper's three pairs (a vs b, sign: b - a), each Holm-adjusted over the three (the family
+    of claim C1 at that checkpoint); Cohen's d above ``stats.d_floor``, probability of improvement
     P(b > a) and the smallest d detectable with 80% power at the pair's seed count."""
     at = per_seed[per_seed["episodes"] == checkpoint] if len(per_seed) else per_seed
     rows = []
@@ -138,6 +169,7 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
         xa = at.loc[at["method"] == a, "success_rate"].to_numpy(dtype=float)
         xb = at.loc[at["method"] == b, "success_rate"].to_numpy(dtype=float)
         t, p = stats.welch(xb, xa)
+        d, d_note = stats.cohens_d_shown("success_rate", xb, xa)
         n = min(xa.size, xb.size)
         rows.append(
             {
@@ -149,14 +181,31 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
                 "mean_b": float(xb.mean()) if xb.size else math.nan,
                 "t": t,
                 "p": p,
-                "cohens_d": stats.cohens_d(xb, xa),
+                "p_permutation": stats.permutation_test(xb, xa),
+                "cohens_d": d,
+                "d_note": d_note,
                 "prob_improvement": stats.probability_of_improvement(xa, xb),
                 "detectable_d": stats.detectable_effect_size(n),
             }
         )
     frame = pd.DataFrame(rows)
     frame["p_holm"] = stats.holm(frame["p"].to_numpy())
+    frame["p_permutation_holm"] = stats.holm(frame["p_permutation"].to_numpy())
     return frame
+
+
+def coverage_sentence(n: int) -> str:
+    """What the intervals' coverage at ``n`` seeds is, measured by simulation."""
+    if n < 2:
+        return ""
+    c = stats.interval_coverage(n)
+    return (
+        f"Measured coverage of the nominal 95% at {n} seeds ({stats.COVERAGE_TRIALS} "
+        "simulated samples, `stats.interval_coverage`): t-interval "
+        f"{100 * c['t_normal']:.1f}% on normal data, {100 * c['t_skewed']:.1f}% on data "
+        f"skewed toward a ceiling; the percentile bootstrap used before: "
+        f"{100 * c['bootstrap_normal']:.1f}% and {100 * c['bootstrap_skewed']:.1f}%."
+    )
 
 
 def fmt_value(x: float, fmt: str, unit: str = "") -> str:
@@ -168,7 +217,11 @@ def fmt_pct(x: float) -> str:
 
 
 def fmt_ci(lo: float, hi: float, fmt: str) -> str:
-    return "" if not (np.isfinite(lo) and np.isfinite(hi)) else f" [{lo:{fmt}}, {hi:{fmt}}]"
+    """`` [lo, hi]``; a cell where every seed has one value (lo == hi: at the ceiling, or
+    the floor) has no interval and says so instead of a zero-width one."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return ""
+    return " (every seed)" if lo == hi else f" [{lo:{fmt}}, {hi:{fmt}}]"
 
 
 def _table_iv_rows(table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int) -> list[str]:
@@ -192,7 +245,7 @@ def _table_iv_rows(table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int)
         )
         psr = fmt_value(100 * r.paper_success_rate, ".0f", unit="%")
         out.append(
-            f"| {method_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
+            f"| {row_label(r.method)} | {r.episodes} | {r.seeds} | {sr} | {psr} | {tt} "
             f"| {fmt_value(r.paper_time_to_goal_s, '.1f')} | {note} |"
         )
     return out
@@ -204,9 +257,13 @@ def table_iv_markdown(
     per_seed: pd.DataFrame,
     warnings: list[str],
     references: pd.DataFrame | None = None,
+    without_skipping: pd.DataFrame | None = None,
+    without_skipping_seeds: pd.DataFrame | None = None,
 ) -> str:
     """Table IV next to the paper; ``references`` (``conditions.reference_rows``) adds the
-    heading rule as marked rows that are not learned."""
+    heading rule as marked rows that are not learned; ``without_skipping``
+    (``without_skipping_table``, of the per-seed rows ``without_skipping_seeds``) the
+    skipping runs evaluated with skip 1 as marked rows."""
 
     n_expected = len(ds.seeds)
     out = [
@@ -217,9 +274,11 @@ def table_iv_markdown(
         "",
         "Ours: mean over seeds of the per-seed evaluation result (success rate = successful "
         "cases / cases; time to goal = mean over that seed's successful cases; seeds without "
-        "a success are left out of the time column). Brackets: 95% percentile bootstrap CI over "
-        "seeds (scipy.stats.bootstrap, 9999 resamples, fixed seed); none with fewer than 2 "
-        "seeds. Paper: Table IV of Kim, Nengroo, Har (single numbers, no seeds or intervals "
+        "a success are left out of the time column). Brackets: 95% t-interval over seeds "
+        '(mean +- t_{n-1} SD / sqrt(n)); none with fewer than 2 seeds; "(every seed)" where '
+        "every seed has the same value (at the ceiling or the floor: no interval to give). "
+        + coverage_sentence(n_expected)
+        + " Paper: Table IV of Kim, Nengroo, Har (single numbers, no seeds or intervals "
         "reported).",
         "",
     ]
@@ -248,6 +307,20 @@ def table_iv_markdown(
         ]
         out += _table_iv_rows(table[ablation], per_seed, n_expected)
 
+    if without_skipping is not None and len(without_skipping):
+        out += [
+            "",
+            "Evaluated without skipping, not the paper's protocol as we read it (the conditions "
+            "sweep's `without_skipping` family, `repro conditions --only without_skipping`): "
+            "the same runs of the skipping methods at each checkpoint, on the same cases and "
+            "task, acting greedily at every step (skip 1) instead of holding each decision "
+            "for their training skip. Algorithm 1 of the paper puts the skip rule in training; "
+            "the paper does not say how it evaluated.",
+            "",
+            *header,
+        ]
+        out += _table_iv_rows(without_skipping, without_skipping_seeds, n_expected)
+
     if references is not None and len(references):
         out += [
             "",
@@ -272,23 +345,29 @@ def table_iv_markdown(
     if last is not None:
         pw = pairwise_tests(per_seed, last)
         out += [
-            "Welch t-test (scipy.stats.ttest_ind, equal_var=False) of the per-seed success "
-            "rates, B vs A (positive t and d: B higher); p-values Holm-corrected over the three "
-            "pairs. Cohen's d uses the pooled SD over seeds. P(B > A): probability that a "
-            "random seed of B beats a random seed of A (ties count half). Detectable d: the "
-            "smallest effect a two-sided t-test with this many seeds per group detects with "
-            "80% power at alpha = 0.05 (noncentral t).",
+            "Welch t-test (scipy.stats.ttest_ind, equal_var=False) and the exact permutation "
+            "test (every split of the seeds) of the per-seed success rates, B vs A (positive t "
+            "and d: B higher); p-values Holm-corrected over the three pairs, the same family "
+            "as claim C1 at this checkpoint in `claims.md` (the same p values). Primary test: "
+            f"the {stats.PRIMARY_TEST} test. Cohen's d uses the pooled SD over seeds, shown "
+            f"only where that is at least {stats.D_FLOOR['success_rate']:g} (two cases of 100). "
+            "P(B > A): probability that a random seed of B beats a random seed of A (ties count "
+            "half). Detectable d: the smallest effect a two-sided t-test with this many seeds "
+            "per group detects with 80% power at alpha = 0.05 (noncentral t).",
             "",
-            "| A | B | seeds (A/B) | success A | success B | B − A | Welch t | p | Holm p "
-            "| Cohen's d | P(B > A) | detectable d |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| A | B | seeds (A/B) | success A | success B | B − A | Welch t | p Welch "
+            "| Holm p Welch | p permutation | Holm p permutation | Cohen's d | P(B > A) "
+            "| detectable d |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for r in pw.itertuples(index=False):
+            d = fmt_value(r.cohens_d, ".2f") if np.isfinite(r.cohens_d) else f"– ({r.d_note})"
             out.append(
                 f"| {r.a} | {r.b} | {r.n_a}/{r.n_b} | {fmt_pct(r.mean_a)} | {fmt_pct(r.mean_b)} "
                 f"| {fmt_value(100 * (r.mean_b - r.mean_a), '+.1f', unit=' pp')} "
                 f"| {fmt_value(r.t, '.2f')} | {fmt_value(r.p, '.3g')} "
-                f"| {fmt_value(r.p_holm, '.3g')} | {fmt_value(r.cohens_d, '.2f')} "
+                f"| {fmt_value(r.p_holm, '.3g')} | {fmt_value(r.p_permutation, '.3g')} "
+                f"| {fmt_value(r.p_permutation_holm, '.3g')} | {d} "
                 f"| {fmt_value(r.prob_improvement, '.2f')} | {fmt_value(r.detectable_d, '.2f')} |"
             )
         n = int(pw[["n_a", "n_b"]].min(axis=1).min()) if len(pw) else 0
