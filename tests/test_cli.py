@@ -374,7 +374,7 @@ def test_eval_skip_and_skip_each_go_with_their_own_source(capsys):
     run = str(SKIP_RUN)
     for argv, expected in [
         (
-            ["evaluate", "--policy", "heading_rule", "--eval-skip", "1"],
+            ["evaluate", "--policy", "heading_rule", "--eval-skip", "1", "--out", "x.csv"],
             "--eval-skip goes with --run",
         ),
         (
