@@ -77,6 +77,8 @@ def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:
 
 
 def _success(table: pd.DataFrame, method: str, episodes: int) -> float:
+    if table.empty:  # a screen with no evaluation yet: no columns either
+        return math.nan
     sel = table[(table["method"] == method) & (table["episodes"] == episodes)]
     return float(sel["success_rate"].iloc[0]) if len(sel) else math.nan
 
