@@ -21,7 +21,10 @@ def test_verdicts_on_synthetic_data_with_a_known_ordering(tmp_path):
     expected = np.mean([(int(round(20 * 0.8)) - s % 3) / 20 for s in range(6)])
     assert skip_vs_dqn["mean_better"] == expected
     # Times to goal are equal across methods in the synthetic data: no verdict of support.
-    c2 = table[table["claim"] == "C2"]
+    paired = table[table["measure"] == "time to goal, paired over the cases both solve"]
+    # the same case takes the same time in every method: every paired difference is zero
+    assert set(paired["verdict"]) == {"no difference (every seed equal)"}
+    c2 = table[(table["claim"] == "C2") & (table["measure"] == "time_to_goal_s")]
     assert not (c2["verdict"] == "supported").any()
     assert set(c2["verdict"]) <= {
         "paper's direction, not significant",

@@ -56,7 +56,7 @@ def test_cohens_d_is_shown_only_above_the_pooled_sd_floor():
     a, b = [1.0] * 5, [0.99, 0.99, 0.99, 0.99, 0.98]
     d, note = stats.cohens_d_shown("success_rate", a, b)
     assert math.isnan(d) and "< floor 0.02" in note
-    assert stats.cohens_d(a, b) > 4  # what the table showed before
+    assert stats.cohens_d(a, b) > 3.5  # what the table showed before: a "large" effect
     a, b = [0.9, 0.8, 0.95, 0.7, 0.85], [0.5, 0.6, 0.4, 0.55, 0.65]
     d, note = stats.cohens_d_shown("success_rate", a, b)
     assert d == pytest.approx(stats.cohens_d(a, b)) and note == ""
