@@ -81,7 +81,8 @@ def _claim_rows(regime: Regime) -> dict[tuple, str]:
     out = {}
     for r in claims[keep].itertuples():
         episodes = "last" if r.claim in ("C1", "C2") else r.episodes
-        key = (r.claim, r.measure, episodes, r.better, r.worse, r.paper_direction, r.endpoint)
+        endpoint = getattr(r, "endpoint", "primary")  # tables from before the column
+        key = (r.claim, r.measure, episodes, r.better, r.worse, r.paper_direction, endpoint)
         out[key] = _cell(r)
     return out
 
