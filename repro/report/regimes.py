@@ -61,10 +61,11 @@ def _num(x: float) -> str:
 def _cell(r) -> str:
     verdict = VERDICT_WORDS.get(r.verdict, r.verdict)
     means = f"{_num(r.mean_better)} vs {_num(r.mean_worse)}"
+    p_perm = getattr(r, "p_permutation_holm", math.nan)  # absent in hand-made tables
     p_primary, p_other = (
-        (r.p_permutation_holm, r.p_holm)
+        (p_perm, r.p_holm)
         if stats.PRIMARY_TEST == "permutation"
-        else (r.p_holm, r.p_permutation_holm)
+        else (r.p_holm, p_perm)
     )
     if math.isfinite(p_primary):
         d = f"d = {r.cohens_d:.2g}" if math.isfinite(r.cohens_d) else "d: -"
