@@ -145,9 +145,15 @@ def test_short_answer_lists_every_regime_and_escapes_pipes():
     text = regimes.short_answer_markdown([other, reg])
     assert "| claim | measure | paper expects | ideal task, stage 1 | paper's loop, stage 2" in text
     row = next(line for line in text.splitlines() if line.startswith("| C1 "))
-    assert row.endswith("|  | **holds**: 0.9 vs 0.5, d = 3.1, p = 0.003 |")
+    # A table with Welch's p only (written before the permutation column) names the test.
+    assert row.endswith("|  | **holds**: 0.9 vs 0.5, d = 3.1, Welch p = 0.003 |")
     assert "500" not in row  # C1/C2 only at the last checkpoint
     assert "SD / \\|mean\\|" in text
+    # With the primary test's p: it is the p, Welch's beside it.
+    reg.claims = claims.assign(p_permutation_holm=[0.024, 1.0, 0.6])
+    text = regimes.short_answer_markdown([other, reg])
+    row = next(line for line in text.splitlines() if line.startswith("| C1 "))
+    assert row.endswith("|  | **holds**: 0.9 vs 0.5, d = 3.1, p = 0.024, Welch 0.003 |")
 
 
 def test_a_sweep_without_latency_conditions_gives_no_rows():

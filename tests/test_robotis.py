@@ -210,4 +210,5 @@ def test_the_screen_predictions_are_judged_as_fixed():
     assert "does not explain" in robotis.verdict(ours)
     unfinished = robotis.predictions(table((0.3, 0.3, 0.3), (0.5, float("nan"), 0.5)), {})
     assert [p["holds"] for p in unfinished] == [True, None, None]
+    assert unfinished[2]["numbers"] == "50% vs not trained yet vs 50%"
     assert "incomplete" in robotis.verdict(unfinished)

@@ -81,3 +81,11 @@ def test_borderline_is_near_alpha_or_where_the_tests_disagree():
     assert stats.is_borderline(0.03, 0.051)  # e.g. permutation 0.03, Welch 0.051
     assert not stats.is_borderline(0.01, 0.02) and not stats.is_borderline(0.3, 0.4)
     assert not stats.is_borderline(float("nan"), 0.01)
+
+
+def test_a_rate_interval_is_truncated_to_the_rates_range():
+    values = [0.0, 0.0, 0.0, 0.0, 0.6]  # mean 0.12, t half-width about 0.33
+    low, high = stats.t_interval(values)
+    assert low < 0 < high < 1
+    assert stats.t_interval(values, bounds=stats.RATE_BOUNDS) == (0.0, high)
+    assert stats.t_interval([1.0, 1.0, 0.4, 1.0, 1.0], bounds=stats.RATE_BOUNDS)[1] == 1.0

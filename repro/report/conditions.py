@@ -190,7 +190,7 @@ def conditions_table(data_dir: str | Path, seeds: pd.DataFrame | None = None) ->
                     **dict(
                         zip(
                             ("success_rate_ci_low", "success_rate_ci_high"),
-                            stats.t_interval(sr),
+                            stats.t_interval(sr, bounds=stats.RATE_BOUNDS),
                             strict=True,
                         )
                     ),

@@ -63,14 +63,15 @@ def _cell(r) -> str:
     means = f"{_num(r.mean_better)} vs {_num(r.mean_worse)}"
     p_perm = getattr(r, "p_permutation_holm", math.nan)  # absent in hand-made tables
     p_primary, p_other = (
-        (p_perm, r.p_holm)
-        if stats.PRIMARY_TEST == "permutation"
-        else (r.p_holm, p_perm)
+        (p_perm, r.p_holm) if stats.PRIMARY_TEST == "permutation" else (r.p_holm, p_perm)
     )
+    other_name = "Welch" if stats.PRIMARY_TEST == "permutation" else "permutation"
+    d = f"d = {r.cohens_d:.2g}" if math.isfinite(r.cohens_d) else "d: -"
     if math.isfinite(p_primary):
-        d = f"d = {r.cohens_d:.2g}" if math.isfinite(r.cohens_d) else "d: -"
-        other = f", Welch {p_other:.2g}" if math.isfinite(p_other) else ""
+        other = f", {other_name} {p_other:.2g}" if math.isfinite(p_other) else ""
         return f"{verdict}: {means}, {d}, p = {p_primary:.2g}{other}"
+    if math.isfinite(p_other):  # a table with only the other test's p (hand-made, or older)
+        return f"{verdict}: {means}, {d}, {other_name} p = {p_other:.2g}"
     return f"{verdict}: {means}"
 
 
@@ -249,12 +250,20 @@ def rule_case_rows(regime: Regime) -> pd.DataFrame:
                 "rule_fails": int((~solved).sum()),
                 "solved_of_failed": float(np.mean(of_failed)) if of_failed else math.nan,
                 **dict(
-                    zip(("solved_low", "solved_high"), stats.t_interval(of_failed), strict=True)
+                    zip(
+                        ("solved_low", "solved_high"),
+                        stats.t_interval(of_failed, bounds=stats.RATE_BOUNDS),
+                        strict=True,
+                    )
                 ),
                 "rule_solves": int(solved.sum()),
                 "failed_of_solved": float(np.mean(of_solved)) if of_solved else math.nan,
                 **dict(
-                    zip(("failed_low", "failed_high"), stats.t_interval(of_solved), strict=True)
+                    zip(
+                        ("failed_low", "failed_high"),
+                        stats.t_interval(of_solved, bounds=stats.RATE_BOUNDS),
+                        strict=True,
+                    )
                 ),
             }
         )

@@ -92,7 +92,7 @@ def predictions(table: pd.DataFrame, max_q: dict[str, float]) -> list[dict]:
     in_band = [m for m, v in at500.items() if P1_BAND[0] <= v <= P1_BAND[1]]
     q = max_q.get("dqn", math.nan)
     order = [at1000[m] for m in ("dqn_gru_skip", "dqn_gru", "dqn")]
-    pct = lambda v: f"{100 * v:.0f}%"  # noqa: E731
+    pct = lambda v: f"{100 * v:.0f}%" if math.isfinite(v) else "not trained yet"  # noqa: E731
     return [
         {
             "prediction": "P1",

@@ -28,6 +28,7 @@ __all__ = [
     "coverage",
     "permutation_test",
     "t_interval",
+    "RATE_BOUNDS",
     "cohens_d",
     "detectable_effect_size",
     "holm",
@@ -186,17 +187,26 @@ def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
     return float(((diff > 0).sum() + 0.5 * (diff == 0).sum()) / diff.size)
 
 
-def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+RATE_BOUNDS = (0.0, 1.0)
+
+
+def t_interval(
+    values: Sequence[float], confidence: float = 0.95, bounds: tuple[float, float] | None = None
+) -> tuple[float, float]:
     """Student-t interval of the mean over seeds (NaNs dropped): mean +- t_{n-1} s / sqrt(n).
     (nan, nan) with fewer than 2 values; (v, v) when every value is v (a ceiling or floor
-    cell, which the report marks as such)."""
+    cell, which the report marks as such). ``bounds`` (e.g. ``RATE_BOUNDS`` for a rate)
+    truncates the interval to the values the mean can take; that cannot lower its coverage."""
     a = _clean(values)
     if a.size < 2:
         return (math.nan, math.nan)
     if np.ptp(a) == 0:
         return (float(a[0]), float(a[0]))
     half = stats.t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size)
-    return (float(a.mean() - half), float(a.mean() + half))
+    low, high = float(a.mean() - half), float(a.mean() + half)
+    if bounds is not None:
+        low, high = max(low, bounds[0]), min(high, bounds[1])
+    return (low, high)
 
 
 EXACT_SPLITS_MAX = 200_000

@@ -87,7 +87,7 @@ def seed_summary(per_seed: pd.DataFrame) -> dict:
     values = [
         len(per_seed),
         float(sr.mean()) if sr.size else math.nan,
-        *stats.t_interval(sr),
+        *stats.t_interval(sr, bounds=stats.RATE_BOUNDS),
         float(tt.mean()) if tt.size else math.nan,
         *stats.t_interval(tt),
     ]
