@@ -149,6 +149,8 @@ def test_flat_buffers_see_in_place_changes_and_survive_select(monkeypatch):
     assert not torch.equal(flat.buf[0, 0], flat.buf[1, 0])  # the step moved the online half
     rows = torch.cat([p.reshape(2, -1) for p in agent.online.parameters()], 1)
     assert torch.equal(flat.buf[0], rows)
+    agent.drop([0, 1])  # every seed has finished: the end of every training run
+    assert agent.update.flat.buf.shape[:2] == (2, 0)
 
 
 def test_flat_is_opt_in():

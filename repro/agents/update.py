@@ -402,7 +402,7 @@ class FlatBuffers:
         self.layout, offset = [], 0
         for name, p in zip(online.names, params, strict=True):
             self.layout.append((name, offset, tuple(p.shape[1:])))
-            offset += p[0].numel()
+            offset += math.prod(p.shape[1:])  # not p[0]: zero models once every seed left
         self.layout = tuple(self.layout)
         ref = params[0]
         self.buf = torch.empty(2, s, offset, dtype=ref.dtype, device=ref.device)
