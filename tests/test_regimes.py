@@ -91,15 +91,20 @@ def _latency_seeds(slope_by_method, seeds=3, source="runs"):
 def test_slopes_and_differences_by_hand():
     seeds = pd.concat(
         [
-            _latency_seeds({"dqn_gru_skip": -2.0, "dqn_gru": 0.0}),
-            _latency_seeds({"dqn_gru_skip": 0.5, "dqn_gru": 0.0}, source="ros_gazebo"),
+            _latency_seeds({"dqn_gru_skip": -2.0, "dqn_gru": 0.0}, seeds=5),
+            _latency_seeds({"dqn_gru_skip": 0.5, "dqn_gru": 0.0}, seeds=5, source="ros_gazebo"),
         ]
     )
     means, slopes = mechanism.skip_latency_tables(seeds)
     ideal = slopes[slopes["trained_in"] == "ideal"].iloc[0]
-    # per-seed slope = slope + 0.002 k^2; mean over k = 0, 1, 2
-    assert ideal.slope_with_skip == pytest.approx(-2.0 + 0.002 * 5 / 3)
-    assert ideal.slope_without_skip == pytest.approx(0.002 * 5 / 3)
+    # per-seed slope = slope + 0.002 k^2; mean over k = 0..4
+    assert ideal.slope_with_skip == pytest.approx(-2.0 + 0.002 * 30 / 5)
+    assert ideal.slope_without_skip == pytest.approx(0.002 * 30 / 5)
+    # The primary (exact permutation) test: the 5 vs 5 slopes are fully separated, p = 2/252;
+    # Holm over the 2 rows doubles it. Welch's is beside it.
+    assert ideal.p_permutation == pytest.approx(2 / 252)
+    assert ideal.p_permutation_holm == pytest.approx(4 / 252)
+    assert ideal.p_holm < ideal.p_permutation_holm
     assert ideal.verdict == "**shrinks with C**"
     ros = slopes[slopes["trained_in"] == "ros_gazebo"].iloc[0]
     assert ros.verdict == "**grows with C**"
@@ -110,6 +115,17 @@ def test_slopes_and_differences_by_hand():
     assert set(slopes["with_skip"]) == {"dqn_gru_skip"}
     text = mechanism.skip_latency_markdown(means, slopes)
     assert "| ideal | `dqn_gru_skip` - `dqn_gru` | +0 | -10 | -20 | -40 | -60 | -80 |" in text
+    assert "| 5/5 | 0.016 |" in text and "| Welch p (Holm) |" in text
+
+
+def test_three_seeds_cannot_reach_significance_under_the_exact_test():
+    # 3 vs 3 seeds: 20 splits, the smallest two-sided p is 0.1; Welch's is far smaller, so the
+    # two tests fall on either side of 0.05: borderline, not a verdict.
+    seeds = _latency_seeds({"dqn_gru_skip": -2.0, "dqn_gru": 0.0}, seeds=3)
+    _, slopes = mechanism.skip_latency_tables(seeds)
+    row = slopes[slopes["trained_in"] == "ideal"].iloc[0]
+    assert row.p_permutation == pytest.approx(0.1) and row.p_holm < 0.05
+    assert row.verdict == "borderline, shrinks with C"
 
 
 def test_the_rule_is_shown_not_tested():
