@@ -52,7 +52,7 @@ def test_measures_equal_hand_counts_over_episodes_from_300(tmp_path):
     dqn, gru = table.iloc[0], table.iloc[1]
     per_goal = [(late - crashes) * (2 + s) / late for s in SEEDS]
     assert dqn["goals_per_episode"] == pytest.approx(np.mean(per_goal), rel=1e-12)
-    low, high = stats.bootstrap_ci(per_goal, seed=0)
+    low, high = stats.t_interval(per_goal)  # the report's interval over seeds
     assert (dqn["goals_per_episode_ci_low"], dqn["goals_per_episode_ci_high"]) == (low, high)
     assert low < np.mean(per_goal) < high
     # identical seeds: the CI collapses onto the value
@@ -61,7 +61,7 @@ def test_measures_equal_hand_counts_over_episodes_from_300(tmp_path):
     assert gru["collision_fraction"] == 0.0 and gru["episode_length_s"] == 50.0
 
     text = outcomes_markdown(ds, table)
-    assert "| DQN + GRU | 3 | 4.00 [4.00, 4.00] | 4.80 [4.80, 4.80] | 0.0% [0.0, 0.0] |" in text
+    assert "| DQN + GRU | 3 | 4.00 (every seed) | 4.80 (every seed) | 0.0% (every seed) |" in text
     assert f"| DQN alone | 3 | {np.mean(per_goal):.2f} [{low:.2f}, {high:.2f}] |" in text
 
 
@@ -83,5 +83,5 @@ def test_an_unfinished_run_counts_with_its_episodes_so_far_and_is_said(tmp_path)
     table = outcomes_table(ds, per_seed_outcomes(ds))
     assert table.iloc[0]["seeds"] == 3 and table.iloc[0]["unfinished"] == 1
     text = outcomes_markdown(ds, table)
-    assert "| DQN alone | 3 (1 unfinished) | 3.00 [3.00, 3.00] |" in text
+    assert "| DQN alone | 3 (1 unfinished) | 3.00 (every seed) |" in text
     assert "An unfinished run counts with the episodes it has so far." in text
