@@ -34,7 +34,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),$(if $(filter figures,$(F
 
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles conditions skip-sweep checkpoint-curve figures test test-ranges unit smoke bench lint clean-venv
+.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles stage2-grid conditions skip-sweep checkpoint-curve figures test test-ranges unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -74,7 +74,7 @@ screen: $(STAMP)
 	$(MAKE) figures
 
 # Can we reach the paper's numbers? The paper's methods with the ROBOTIS example's learning
-# rule (--learner robotis) in the paper's loop on stage 1, and the heading rule in that task;
+# rule (--learner robotis) in the paper's loop on stage 1, and the reference rules in that task;
 # make figures writes paper_tables/robotis_screen.{md,json} with the verdicts of predictions
 # fixed before any run (repro/report/robotis.py).
 ROBOTIS_SCREEN_SEEDS ?= 200-202
@@ -82,11 +82,11 @@ robotis-screen: $(STAMP)
 	$(PY) -m repro reproduce --methods $(METHODS) --seeds $(ROBOTIS_SCREEN_SEEDS) \
 	  --checkpoints 500,1000 --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo \
 	  --stage 1 --learner robotis --update $(UPDATE) --data $(DATA)/robotis_screen
-	for k in 1 10; do \
-	  $(PY) -m repro evaluate --policy heading_rule --skip $$k --profile ros_gazebo \
+	for rule in heading_rule clearance_rule; do for k in 1 10; do \
+	  $(PY) -m repro evaluate --policy $$rule --skip $$k --profile ros_gazebo \
 	    --learner robotis --episodes $(EVAL_EPISODES) \
-	    --out $(DATA)/robotis_screen/baselines/heading_rule_skip$$k.csv || exit 1; \
-	done
+	    --out $(DATA)/robotis_screen/baselines/$${rule}_skip$$k.csv || exit 1; \
+	done; done
 	$(MAKE) figures
 
 # The stage the committed screen chose (a shell command substitution, for recipes).
@@ -96,15 +96,27 @@ obstacles: $(STAMP)
 	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
 	  STAGE=$(CHOSEN_STAGE)
 
+# The confirmatory grid on stage 2 of the paper's loop (fixed before any of its runs, see
+# REPRODUCTION.md): the paper's methods with seeds 0-9, the ablations with seeds 0-4, 3000
+# episodes, into data/ros_gazebo_stage2. Resumable like reproduce.
+STAGE2_SEEDS ?= 10
+stage2-grid: $(STAMP)
+	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip PROFILE=ros_gazebo STAGE=2 \
+	  SEEDS=$(STAGE2_SEEDS) CHECKPOINTS=500,1000,3000
+	$(MAKE) reproduce METHODS=$(ABLATIONS) PROFILE=ros_gazebo STAGE=2 CHECKPOINTS=500,1000,3000
+
 # Every grid of the report, in its order, then the conditions sweep
 # and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
-# the chosen obstacle stage (6 methods), the conditions sweep. Resumable: rerun until done.
-# About 16 h on 2 cores (docs/speed.md: the measured grid times).
+# the chosen obstacle stage (6 methods), the stage-2 confirmatory grid, the ROBOTIS screen,
+# the conditions sweep. Resumable: rerun until done.
+# About 16 h on 2 cores before the stage-2 grid (docs/speed.md: the measured grid times).
 reproduce-all: $(STAMP)
 	$(MAKE) reproduce
 	$(MAKE) ablations
 	$(MAKE) screen
 	$(MAKE) obstacles
+	$(MAKE) stage2-grid
+	$(MAKE) robotis-screen
 	$(MAKE) conditions
 
 # Evaluation only: every finished run (at its last checkpoint) and the heading rule under the

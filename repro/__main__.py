@@ -456,8 +456,9 @@ def _add_watch_args(p: argparse.ArgumentParser) -> None:
     )
     who.add_argument(
         "--policy",
-        choices=["heading_rule"],
-        help="a reference policy instead of a run: heading_rule turns toward the goal",
+        choices=list(REFERENCE_POLICIES),
+        help="a reference policy instead of a run: heading_rule turns toward the goal, "
+        "clearance_rule also turns away from an obstacle in its path",
     )
     p.add_argument(
         "--checkpoint", type=positive_int, metavar="N", help="episodes of the run's checkpoint"
@@ -466,7 +467,7 @@ def _add_watch_args(p: argparse.ArgumentParser) -> None:
         "--skip",
         metavar="K",
         type=positive_int,
-        help="heading rule only: hold each decision this many steps (default 1)",
+        help="reference policy only: hold each decision this many steps (default 1)",
     )
     p.add_argument(
         "--eval-skip",
@@ -529,10 +530,10 @@ def _watch_source(args):
     if args.run is None and args.checkpoint is not None:
         raise UsageError("--checkpoint goes with --run")
     if args.run is not None and args.skip is not None:
-        raise UsageError("--skip is for --policy heading_rule; a run holds its own skip "
+        raise UsageError("--skip is for --policy; a run holds its own skip "
                          "(or --eval-skip K)")  # fmt: skip
     if args.run is None and args.eval_skip is not None:
-        raise UsageError("--eval-skip goes with --run; the heading rule takes --skip K")
+        raise UsageError("--eval-skip goes with --run; a reference policy takes --skip K")
     cases = list(range(args.episodes)) if args.episodes else [args.case or 0]
     source = policy_source(
         run=args.run,

@@ -16,10 +16,10 @@ where ``<source>`` is the data directory the run comes from (``runs`` for the de
 sha256, so a rerun only computes what is missing, not the file computed, or stale (another
 condition definition, checkpoint or version of what the evaluation computes:
 ``repro.numerics.EVALUATION_NUMERICS``).
-The reference policies (``REFERENCE_RULES``: the heading rule with skip 1 and 10) appear as
-the methods ``heading_rule`` and ``heading_rule_skip10`` with seed 0 and checkpoint 0. Runs of
-other training regimes (``<data>/ros_gazebo/``, ...) are evaluated too, each under its own
-source name.
+The reference policies (``repro.schema.REFERENCE_RULES``: the heading rule and the clearance
+rule, each with skip 1 and 10) appear as methods of those names with seed 0 and checkpoint
+0. Runs of other training regimes (``<data>/ros_gazebo/``, ...) are evaluated too, each
+under its own source name.
 
 One more family is not a condition of the list (so not in ``conditions.json``):
 ``without_skipping`` (``WITHOUT_SKIPPING``), every run whose method skips, at each of its
@@ -42,14 +42,9 @@ from pathlib import Path
 
 from repro import artifacts, lifecycle, numerics
 from repro.config import EVAL_SEED, TaskConfig, task_dict
-from repro.schema import ENV_PROFILE_OPTIONS
+from repro.schema import ENV_PROFILE_OPTIONS, REFERENCE_RULES
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
-# The reference policies of the sweep: method name -> (repro.evaluate.reference_policy, skip).
-REFERENCE_RULES = {
-    "heading_rule": ("heading_rule", 1),
-    "heading_rule_skip10": ("heading_rule", 10),
-}
 
 
 @dataclass(frozen=True)

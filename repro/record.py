@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from repro.schema import REFERENCE_POLICIES
+
 VIEW = 480
 """Side of the rendered top-down view, pixels."""
 BAND = 96
@@ -51,7 +53,6 @@ ROBOT_RADIUS = 0.105
 LINE = 16
 """Text line height in the band, px (the 14 px font)."""
 FINAL_HOLD_S = 1.5
-HEADING_RULE = "heading_rule"
 
 _RAY = (255, 200, 0)
 _RAY_START = 0.1  # m from the LiDAR: the rays leave the robot itself visible
@@ -95,7 +96,8 @@ def policy_source(
     profile: str | None = None,
     eval_skip: int | None = None,
 ) -> Source:
-    """A checkpoint's greedy policy (``run``, ``checkpoint``) or the heading rule.
+    """A checkpoint's greedy policy (``run``, ``checkpoint``) or a reference policy
+    (``repro.schema.REFERENCE_POLICIES``, held ``skip`` steps).
 
     ``stage`` and ``profile`` override the task the policy is evaluated on; ``eval_skip``
     the steps a run's policy holds each decision (None: the run's own skip).
@@ -116,14 +118,16 @@ def policy_source(
             label += f", evaluated with skip {p.action_skip}"
         digest = sha256_file(Path(run) / f"checkpoint_{checkpoint}.pt")
         source = Source(p, config.task, config.eval_seed, label, digest)
-    elif policy == HEADING_RULE:
-        from repro.agents.policy import HeadingRule
+    elif policy in REFERENCE_POLICIES:
+        from repro.evaluate import reference_policy
 
         config = RunConfig()
-        label = "heading rule" + (f", skip {skip}" if skip != 1 else "")
-        source = Source(HeadingRule(skip), config.task, config.eval_seed, label)
+        task = with_task_overrides(config.task, stage=stage, profile=profile)
+        label = policy.replace("_", " ") + (f", skip {skip}" if skip != 1 else "")
+        source = Source(reference_policy(policy, task, skip), task, config.eval_seed, label)
     else:
-        raise ValueError(f"unknown policy {policy!r}; choose --run DIR or --policy {HEADING_RULE}")
+        choices = " or ".join(REFERENCE_POLICIES)
+        raise ValueError(f"unknown policy {policy!r}; choose --run DIR or --policy {choices}")
     source.task = with_task_overrides(source.task, stage=stage, profile=profile)
     if stage is not None:
         source.label += f", stage {stage}"

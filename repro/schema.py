@@ -65,6 +65,8 @@ METHOD_LABELS = {
     "dqn_skip": "DQN + action skipping (ablation)",
     "heading_rule": "heading rule (not learned)",
     "heading_rule_skip10": "heading rule, skip 10 (not learned)",
+    "clearance_rule": "clearance rule (not learned, uses the LiDAR)",
+    "clearance_rule_skip10": "clearance rule, skip 10 (not learned)",
 }
 """How tables and figures name each method; unknown methods are shown by their key."""
 FIGURE_PANEL_ORDER = ("dqn", "dqn_gru_skip", "dqn_gru")
@@ -73,6 +75,14 @@ REFERENCE_POLICIES = ("heading_rule", "clearance_rule")
 """Policies that are not learned (``repro.evaluate.reference_policy``): the heading rule
 ignores the LiDAR; the clearance rule is the heading rule with a LiDAR check that turns away
 from an obstacle in the path."""
+REFERENCE_RULES = {
+    "heading_rule": ("heading_rule", 1),
+    "heading_rule_skip10": ("heading_rule", 10),
+    "clearance_rule": ("clearance_rule", 1),
+    "clearance_rule_skip10": ("clearance_rule", 10),
+}
+"""The reference policies as the reports name them: name -> (policy, action skip). Each is
+evaluated wherever a grid is (the conditions sweep, each regime's own task)."""
 
 
 def method_sort_key(method: str) -> tuple[int, str]:

@@ -70,3 +70,16 @@ def test_it_avoids_a_cylinder_the_heading_rule_hits():
     clearance, _ = evaluate(reference_policy("clearance_rule", task), task, cases, 20_240_001)
     assert heading["collided"].sum() > 0  # otherwise this test checks nothing
     assert clearance["collided"].sum() < heading["collided"].sum()
+
+
+def test_record_and_view_take_it_in_the_task_they_are_given():
+    from repro.record import policy_source
+
+    source = policy_source(policy="clearance_rule", skip=10, stage=2, profile="ros_gazebo")
+    assert isinstance(source.policy, ClearanceRule) and source.policy.action_skip == 10
+    assert (source.task.stage, source.task.profile) == (2, "ros_gazebo")
+    gazebo = reference_policy("clearance_rule", TaskConfig(profile="ros_gazebo"))
+    assert np.array_equal(source.policy._cos, gazebo._cos)  # the loop's beam layout
+    assert source.label == "clearance rule, skip 10, stage 2, profile ros_gazebo"
+    with pytest.raises(ValueError, match="heading_rule or clearance_rule"):
+        policy_source(policy="wall_follower")

@@ -10,7 +10,7 @@ from repro import conditions as C
 from repro.artifacts import atomic_write_csv
 from repro.config import make_run_config
 from repro.report import conditions as R
-from repro.schema import EVAL_COLUMNS
+from repro.schema import EVAL_COLUMNS, REFERENCE_RULES
 from repro.train import train
 
 
@@ -53,17 +53,23 @@ def tiny_data(tmp_path_factory):
 
 def test_the_sweep_caches_each_evaluation_and_recomputes_only_what_changed(tiny_data):
     only = ["ideal", "ros_gazebo_C0.3"]
-    assert C.run_sweep(tiny_data, eval_episodes=3, jobs=1, progress=False, only=only) == 6
+    per_condition = len(REFERENCE_RULES) + 1  # the reference rules and the one run
+    assert C.run_sweep(tiny_data, eval_episodes=3, jobs=1, progress=False, only=only) == (
+        2 * per_condition
+    )
     assert C.run_sweep(tiny_data, eval_episodes=3, jobs=1, progress=False, only=only) == 0
     f = tiny_data / "conditions" / "ideal" / "runs" / "dqn" / "seed0" / "eval_2.csv"
     assert len(pd.read_csv(f)) == 3
     rule = tiny_data / "conditions" / "ideal" / "baselines" / "heading_rule" / "seed0"
     assert json.loads((rule / "eval_0.json").read_text())["condition"]["name"] == "ideal"
     # another spec (more cases) makes every cached file stale
-    assert C.run_sweep(tiny_data, eval_episodes=4, jobs=1, progress=False, only=only) == 6
+    assert C.run_sweep(tiny_data, eval_episodes=4, jobs=1, progress=False, only=only) == (
+        2 * per_condition
+    )
     table = R.conditions_table(tiny_data)
-    assert list(table.columns) == R.COLUMNS and len(table) == 6
-    rules = table[table["method"].str.startswith("heading_rule")]
+    assert list(table.columns) == R.COLUMNS and len(table) == 2 * per_condition
+    rules = table[table["method"].isin(REFERENCE_RULES)]
+    assert len(rules) == 2 * len(REFERENCE_RULES)
     assert (rules["seeds"] == 1).all() and (rules["checkpoint"] == 0).all()
     ideal_rule = rules[(rules["condition"] == "ideal") & (rules["method"] == "heading_rule")]
     assert ideal_rule["success_rate"].item() == 1.0  # the rule solves the ideal task
@@ -93,7 +99,10 @@ def test_a_spec_written_before_the_task_was_recorded_is_current_only_if_its_task
     stage3 = make_run_config("dqn", **tiny, task={"stage": 3, "profile": "ros_gazebo"})
     train(stage3, [0], tmp_path / "ros_gazebo_stage3" / "runs", progress=False)
     only = ["ideal", "ros_gazebo_stage2"]
-    assert C.run_sweep(tmp_path, eval_episodes=2, jobs=1, progress=False, only=only) == 8
+    per_condition = len(REFERENCE_RULES) + 2  # the reference rules and the two runs
+    assert C.run_sweep(tmp_path, eval_episodes=2, jobs=1, progress=False, only=only) == (
+        2 * per_condition
+    )
     for meta in (tmp_path / "conditions").rglob("eval_*.json"):
         spec = json.loads(meta.read_text())
         meta.write_text(json.dumps({k: v for k, v in spec.items() if k != "task"}))

@@ -67,6 +67,28 @@ def test_methods_are_tested_against_the_rule_with_holm():
     assert out.loc["dqn_gru_skip", "verdict"] == "equal (every seed)"
 
 
+def test_each_reference_rule_is_its_own_family_and_has_its_rows():
+    reg = _regime({"dqn": [0.40, 0.45, 0.50, 0.42, 0.48], "dqn_gru": [0.7, 0.8, 0.75, 0.72, 0.78]})
+    clear = {"method": "clearance_rule", "success_rate": 0.9, "time_to_goal_s": 10.0}
+    reg.references = pd.concat([reg.references, pd.DataFrame([clear])], ignore_index=True)
+    vs_heading = rule_rows(reg).set_index("method")
+    vs_clearance = rule_rows(reg, "clearance_rule").set_index("method")
+    assert (vs_clearance["rule"] == 0.9).all() and (vs_heading["rule"] == 0.6).all()
+    raw = [stats.one_sample(v, 0.9)[1] for v in (reg.per_seed.query("episodes == 3000 and "
+           "method == @m")["success_rate"] for m in ("dqn", "dqn_gru"))]  # fmt: skip
+    assert list(vs_clearance["p_holm"]) == pytest.approx(list(stats.holm(raw)))
+    assert vs_heading.loc["dqn_gru", "verdict"] == "**above the rule**"
+    assert vs_clearance.loc["dqn_gru", "verdict"] == "**below the rule**"
+    from repro.report.claims import COLUMNS
+
+    reg.claims = pd.DataFrame(columns=COLUMNS)
+    text = regimes.short_answer_markdown([reg])
+    assert "| `dqn_gru` vs the heading rule (success) | **above the rule**" in text
+    assert "| `dqn_gru` vs the clearance rule (success) | **below the rule**" in text
+    assert "| clearance rule (not learned, uses the LiDAR) | 90% success, 10.00 s to goal |" in text
+    assert "| clearance rule, skip 10 (not learned) | not run |" in text
+
+
 def test_no_rule_no_rows():
     reg = _regime({"dqn": [0.5, 0.6]})
     reg.references = reg.references.iloc[0:0]

@@ -277,6 +277,18 @@ def test_missing_and_unfinished_runs(tmp_path):
     md = (tmp_path / "out" / "paper_tables" / "table_iv.md").read_text()
     assert "incomplete (2/3 seeds)" in md
     assert "runs/dqn_gru/seed2" in md
+    # a grid in progress (7 of its 9 runs finished): its tests are withheld in the short
+    # answer and its claims carry the banner, while the complete grid's tests stand
+    short = (tmp_path / "out" / "paper_tables" / "short_answer.md").read_text()
+    interim = "ideal task, stage 1 (interim: 7 of 9 runs finished, tests withheld)"
+    assert interim in short
+    assert "| C1 |" not in short  # its only column has no verdict to show
+    claims = (tmp_path / "out" / "paper_tables" / "claims.md").read_text()
+    assert "**Interim: 7 of 9 runs finished, tests withheld in the short answer.**" in claims
+    full_short = make_data(tmp_path / "whole")
+    run_all(full_short, tmp_path / "whole_out")
+    text = (tmp_path / "whole_out" / "paper_tables" / "short_answer.md").read_text()
+    assert "interim" not in text and "| C1 |" in text
     for name in ("fig6_total_reward.png", "fig7_max_q.pdf", "trajectories.png"):
         assert (tmp_path / "out" / "figures" / name).stat().st_size > 5_000
 

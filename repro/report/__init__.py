@@ -195,12 +195,24 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         ),
     )
     claims = claims_table(ds, per_seed, no_skip_seeds, no_skip_cases)
-    rule_cases = conditions.reference_cases(reference_data_dir(data_dir), name, "heading_rule")
+    rule_cases = {
+        rule: cases
+        for rule in regimes.TESTED_RULES
+        if (cases := conditions.reference_cases(reference_data_dir(data_dir), name, rule))
+        is not None
+    }
     collected.append(
         regimes.Regime(name, ds, per_seed, claims, references, rule_cases, no_skip_cases)
     )
     attribution = attribution_table(ds, per_seed)
     claims_text = claims_markdown(claims)
+    if why := regimes.interim(ds):  # a grid in progress: its verdicts are not the grid's
+        title, _, rest = claims_text.partition("\n\n")
+        claims_text = (
+            f"{title}\n\n**{why[0].upper() + why[1:]} in the short answer.** The verdicts below "
+            "use only the runs finished so far; the grid's tests are declared for all of its "
+            f"runs.\n\n{rest}"
+        )
     if len(attribution):
         claims_text += attribution_markdown(attribution)
     atomic_write_text(tables_dir / "claims.md", claims_text)

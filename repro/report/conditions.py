@@ -20,7 +20,7 @@ from repro.artifacts import CorruptFileError
 from repro.report import stats
 from repro.report.data import read_csv_checked
 from repro.report.tables import csv_text
-from repro.schema import EVAL_COLUMNS, method_label, method_sort_key
+from repro.schema import EVAL_COLUMNS, REFERENCE_RULES, method_label, method_sort_key
 
 COLUMNS = [
     "condition",
@@ -34,12 +34,12 @@ COLUMNS = [
     "collision_rate",
     "timeout_rate",
 ]
-BASELINES = ("heading_rule", "heading_rule_skip10")  # the reference policies, not learned
+BASELINES = tuple(REFERENCE_RULES)  # the reference policies, not learned
 WEAK_RULE = 0.8  # "the heading rule falls below 80% success"
 
 
 def reference_rows(data_dir: str | Path, condition: str) -> pd.DataFrame:
-    """The heading rules' rows of ``condition`` (e.g. ``ideal``, the Table IV protocol), for
+    """The reference rules' rows of ``condition`` (e.g. ``ideal``, the Table IV protocol), for
     Table IV's reference rows; empty when the sweep has not been run."""
     if not has_conditions(data_dir):
         return pd.DataFrame(columns=COLUMNS)
@@ -149,7 +149,7 @@ def _check_against_spec(csv: Path) -> None:
 
 def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
     """The table's methods by training source (``runs``, ``ros_gazebo/runs``, ...), in
-    order, each group led by the heading rules (shown with every source)."""
+    order, each group led by the reference rules (shown with every source)."""
     rules = [m for m in methods if m in BASELINES]
     sources = dict.fromkeys(split_key(m)[0] for m in methods if m not in rules)
     if not sources:
@@ -159,7 +159,7 @@ def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
 
 def source_title(source: str) -> str:
     if source == "baselines":
-        return "The heading rule"
+        return "The reference rules (not learned)"
     where = "the ideal task, stage 1" if source == "runs" else f"`{source}`"
     return f"Trained in {where} (`data/{source}`)"
 
@@ -223,7 +223,8 @@ def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
         "",
         "Every policy is evaluated on the Table IV cases (100 fixed goals from the evaluation "
         "seed; random start poses only where named) under each condition; trained runs at their "
-        "last checkpoint, mean over seeds (the heading rule is one deterministic policy). The "
+        "last checkpoint, mean over seeds (each reference rule is one deterministic policy: the "
+        "heading rule ignores the LiDAR, the clearance rule adds a LiDAR check). The "
         "list of conditions was fixed before any result in the ROS-Gazebo profile was seen. "
         "`make conditions` writes this file.",
         "",
@@ -294,13 +295,16 @@ def condition_label(name: str) -> str:
 
 
 def _policy_style(method: str) -> dict:
-    """Colour and marker: the heading rules in black/grey squares, runs in their method's
-    colour (the same method has the same colour in every panel)."""
+    """Colour and marker: the reference rules in black (skip 1) or grey (skip 10), squares for
+    the heading rule and diamonds for the clearance rule; runs in their method's colour (the
+    same method has the same colour in every panel)."""
     from repro.report.figures import method_color
 
     bare = split_key(method)[1]
     if method in BASELINES:
-        return {"color": "black" if method == "heading_rule" else "0.55", "marker": "s"}
+        policy, skip = REFERENCE_RULES[method]
+        marker = "s" if policy == "heading_rule" else "D"
+        return {"color": "black" if skip == 1 else "0.55", "marker": marker}
     return {"color": method_color(bare), "marker": "o"}
 
 

@@ -73,9 +73,20 @@ class Dataset:
     checkpoints: list[int]
     episodes: int | None  # expected episodes per run, when grid.json says
     warnings: list[str]
+    expected_runs: int | None = None  # the (method, seed) pairs grid.json expects; None: unsaid
 
     def runs_of(self, method: str) -> list[Run]:
         return [self.runs[k] for k in sorted(self.runs) if k[0] == method]
+
+    @property
+    def finished_runs(self) -> int:
+        return sum(run.finished for run in self.runs.values())
+
+    @property
+    def complete(self) -> bool:
+        """Every run the grid expects is finished (without grid.json: every run found)."""
+        expected = len(self.runs) if self.expected_runs is None else self.expected_runs
+        return self.finished_runs >= expected
 
     @property
     def stages(self) -> set[int]:
@@ -216,10 +227,10 @@ def load(data_dir: str | Path) -> Dataset:
     episodes = grid.get("episodes")
 
     per_method = grid.get("method_seeds") or {}
-    for method in exp_methods:
-        for seed in per_method.get(method, exp_seeds):
-            if (method, seed) not in runs:
-                warnings.append(f"missing run: runs/{method}/seed{seed} (not drawn)")
+    expected = [(m, s) for m in exp_methods for s in per_method.get(m, exp_seeds)]
+    for method, seed in expected:
+        if (method, seed) not in runs:
+            warnings.append(f"missing run: runs/{method}/seed{seed} (not drawn)")
     for key in sorted(runs, key=lambda k: (method_sort_key(k[0]), k[1])):
         run = runs[key]
         n_ep = 0 if run.episodes is None else len(run.episodes)
@@ -243,4 +254,5 @@ def load(data_dir: str | Path) -> Dataset:
         checkpoints=sorted(checkpoints),
         episodes=int(episodes) if episodes else None,
         warnings=warnings,
+        expected_runs=len(set(expected) | set(runs)) if grid else None,
     )

@@ -27,6 +27,7 @@ from repro.schema import (  # noqa: E402
     ARENA_HALF_WIDTH,
     FIGURE_PANEL_ORDER,
     PAPER_METHODS,
+    REFERENCE_RULES,
     START_POSE,
     TASK_DEFAULTS,
     method_label,
@@ -168,10 +169,12 @@ def success_figure(
 ):
     """Success rate and time to goal vs training episodes: mean over seeds with 95% t-interval
     bars, per-seed dots, the paper's Table IV values (dashed, hollow markers), and the
-    heading rule's values as horizontal reference lines (``references``, not learned)."""
+    reference rules' values as horizontal reference lines (``references``, not learned)."""
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 5.0), layout="constrained")
     for r in [] if references is None else references.itertuples(index=False):
-        style = {"color": "0.25", "lw": 1, "ls": ":" if "skip" in r.method else "-."}
+        policy, skip = REFERENCE_RULES[r.method]
+        color = "0.25" if policy == "heading_rule" else "tab:brown"
+        style = {"color": color, "lw": 1, "ls": ":" if skip != 1 else "-."}
         ax_s.axhline(100 * r.success_rate, label=method_label(r.method), **style)
         if np.isfinite(r.time_to_goal_s):
             ax_t.axhline(r.time_to_goal_s, **style)

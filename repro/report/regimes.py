@@ -4,15 +4,16 @@ A regime is one grid: the default ``<data>/runs`` (the ideal task, stage 1) and 
 ``<data>/<regime>/runs`` (``ros_gazebo``: the paper's loop; ``ros_gazebo_stage<N>``: the
 paper's loop with obstacles). For each, ``claims.claims_table`` already decides every claim;
 this module puts the decisions side by side (the last checkpoint for C1/C2, everything for
-C3/C4) and adds what the memoryless heading rule gets in the regime's own task, with a test
-of each paper method's success against it.
+C3/C4) and adds what the reference rules (``repro.schema.REFERENCE_RULES``: the memoryless
+heading rule, which ignores the LiDAR, and the clearance rule, which adds a LiDAR check) get
+in the regime's own task, with a test of each paper method's success against each.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -20,7 +21,10 @@ import pandas as pd
 from repro.report import stats
 from repro.report.conditions import pct
 from repro.report.data import Dataset
-from repro.schema import PAPER_METHODS, method_label
+from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
+
+# The rules each method is tested against (skip 1: as the paper's methods decide at each step).
+TESTED_RULES = tuple(name for name, (_, skip) in REFERENCE_RULES.items() if skip == 1)
 
 VERDICT_WORDS = {
     "supported": "**holds**",
@@ -40,7 +44,8 @@ class Regime:
     per_seed: pd.DataFrame  # tables.per_seed_eval
     claims: pd.DataFrame  # claims.claims_table
     references: pd.DataFrame  # conditions.reference_rows of the regime's own condition
-    rule_cases: pd.DataFrame | None = None  # the heading rule's case rows in that condition
+    # each reference rule's (skip 1) case rows in that condition, by name; absent: not swept
+    rule_cases: dict[str, pd.DataFrame] = field(default_factory=dict)
     without_skipping_cases: dict | None = None  # conditions.without_skipping_cases
 
 
@@ -75,8 +80,23 @@ def _cell(r) -> str:
     return f"{verdict}: {means}"
 
 
+def interim(ds: Dataset) -> str | None:
+    """Why a grid's tests are withheld, or None: its grid.json expects runs that are not
+    finished yet (its tests are declared for the whole grid, so a part decides nothing)."""
+    if ds.expected_runs is None or ds.complete:
+        return None
+    return f"interim: {ds.finished_runs} of {ds.expected_runs} runs finished, tests withheld"
+
+
+def _title(regime: Regime) -> str:
+    why = interim(regime.ds)
+    return regime_title(regime.name) + (f" ({why})" if why else "")
+
+
 def _claim_rows(regime: Regime) -> dict[tuple, str]:
     """(claim, measure, episodes, better, worse) -> cell, for the short answer's rows."""
+    if interim(regime.ds):
+        return {}
     claims = regime.claims
     last = max(regime.ds.checkpoints) if regime.ds.checkpoints else None
     keep = ~claims["claim"].isin(["C1", "C2"]) | (claims["episodes"] == last)
@@ -90,18 +110,19 @@ def _claim_rows(regime: Regime) -> dict[tuple, str]:
 
 
 def _rule(regime: Regime, name: str):
-    """The heading rule ``name``'s row of the regime's own condition, or None (not swept)."""
+    """The reference rule ``name``'s row of the regime's own condition, or None (not swept)."""
     ref = regime.references
     sel = ref[ref["method"] == name] if len(ref) else ref
     return sel.iloc[0] if len(sel) else None
 
 
-def rule_rows(regime: Regime) -> pd.DataFrame:
-    """Each paper method's per-seed success at the last checkpoint against the heading rule
-    (skip 1) in the regime's own task: one-sample t-test, Holm over the methods."""
+def rule_rows(regime: Regime, name: str = "heading_rule") -> pd.DataFrame:
+    """Each paper method's per-seed success at the last checkpoint against the reference rule
+    ``name`` in the regime's own task: one-sample t-test, Holm over the methods (each rule
+    its own family)."""
     cols = ["method", "episodes", "seeds", "mean", "rule", "t", "p", "p_holm", "verdict", "range"]
-    rule = _rule(regime, "heading_rule")
-    if rule is None or not regime.ds.checkpoints or regime.per_seed.empty:
+    rule = _rule(regime, name)
+    if rule is None or not regime.ds.checkpoints or regime.per_seed.empty or interim(regime.ds):
         return pd.DataFrame(columns=cols)
     value, last = float(rule.success_rate), max(regime.ds.checkpoints)
     at = regime.per_seed[regime.per_seed["episodes"] == last]
@@ -126,7 +147,7 @@ def rule_rows(regime: Regime) -> pd.DataFrame:
 
 
 def short_answer_markdown(regimes: list[Regime]) -> str:
-    titles = [regime_title(r.name) for r in regimes]
+    titles = [_title(r) for r in regimes]
     lines = [
         "# Short answer: each claim of the paper in each training regime",
         "",
@@ -155,9 +176,12 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
         what = what.replace("|", "\\|")  # a pipe would end the cell
         row = [claim, what, f"`{better}` {direction} `{worse}`"]
         lines.append("| " + " | ".join(row + [c.get(key, "") for c in cells]) + " |")
-    lines += ["", "What a memoryless rule gets, and whether a learned method beats it:", ""]
+    from repro.agents.policy import clearance_constants
+
+    clear = clearance_constants()
+    lines += ["", "What the reference rules get, and whether a learned method beats them:", ""]
     lines += ["| | " + " | ".join(titles) + " |", "|---|" + "---|" * len(regimes)]
-    for rule in ("heading_rule", "heading_rule_skip10"):
+    for rule in REFERENCE_RULES:
         row = []
         for r in regimes:
             s = _rule(r, rule)
@@ -167,41 +191,52 @@ def short_answer_markdown(regimes: list[Regime]) -> str:
             time = "-" if not np.isfinite(s.time_to_goal_s) else f"{s.time_to_goal_s:.2f} s"
             row.append(f"{pct(s.success_rate)} success, {time} to goal")
         lines.append(f"| {method_label(rule)} | " + " | ".join(row) + " |")
-    tests = [rule_rows(r) for r in regimes]
-    for method in PAPER_METHODS:
-        row = []
-        for t in tests:
-            sel = t[t["method"] == method]
-            if sel.empty:
-                row.append("")
-                continue
-            s = sel.iloc[0]
-            p = f", p = {s.p_holm:.2g}" if math.isfinite(s.p_holm) else ""
-            row.append(f"{s.verdict}: {pct(s['mean'])} vs {pct(s.rule)}{p}")
-        lines.append(f"| `{method}` vs the rule (success) | " + " | ".join(row) + " |")
+    for rule in TESTED_RULES:
+        tests = [rule_rows(r, rule) for r in regimes]
+        for method in PAPER_METHODS:
+            row = []
+            for t in tests:
+                sel = t[t["method"] == method]
+                if sel.empty:
+                    row.append("")
+                    continue
+                s = sel.iloc[0]
+                p = f", p = {s.p_holm:.2g}" if math.isfinite(s.p_holm) else ""
+                row.append(f"{s.verdict}: {pct(s['mean'])} vs {pct(s.rule)}{p}")
+            what = f"`{method}` vs the {rule.replace('_', ' ')} (success)"
+            lines.append(f"| {what} | " + " | ".join(row) + " |")
     lines += [
         "",
-        "Against the rule: one-sample t-test of the per-seed success rates at the last "
+        "Against a rule: one-sample t-test of the per-seed success rates at the last "
         "checkpoint against the rule's (one deterministic policy), Holm over the three methods "
-        "of a regime. The rule is deterministic, so its number is exact on these 100 cases, "
-        "not on new goals; hence the case-level view below.",
-        "",
-        "Case by case against the heading rule (skip 1), last checkpoint: of the cases the "
-        "rule fails, the share each method solves; of the cases it solves, the share each "
-        "method fails. Per seed, mean over seeds with a 95% t-interval over seeds "
-        "(exploratory).",
-        "",
-        "| | " + " | ".join(titles) + " |",
-        "|---|" + "---|" * len(regimes),
+        "of a regime, each rule its own family. A rule is deterministic, so its number is "
+        "exact on these 100 cases, not on new goals; hence the case-level view below. The "
+        "clearance rule is the heading rule plus a LiDAR check: it turns toward the freer side "
+        f"when a beam's hit point lies in a strip ahead ({clear['half_width']:.2f} m half "
+        f"width, {clear['clearance']:.2f} m deep: the collision range, the hardest turn's "
+        "radius and two control steps of travel; `repro.agents.policy.clearance_constants`), "
+        "constants fixed from the robot before any run of the stage-2 grid, never tuned on "
+        "evaluation cases.",
     ]
-    views = [rule_case_rows(r) for r in regimes]
-    methods = list(dict.fromkeys(m for v in views for m in v["method"]))
-    for method in methods:
-        row = []
-        for v in views:
-            sel = v[v["method"] == method]
-            row.append("" if sel.empty else _case_cell(sel.iloc[0]))
-        lines.append(f"| `{method}` | " + " | ".join(row) + " |")
+    for rule in TESTED_RULES:
+        lines += [
+            "",
+            f"Case by case against the {rule.replace('_', ' ')} (skip 1), last checkpoint: of "
+            "the cases the rule fails, the share each method solves; of the cases it solves, "
+            "the share each method fails. Per seed, mean over seeds with a 95% t-interval over "
+            "seeds (exploratory).",
+            "",
+            "| | " + " | ".join(titles) + " |",
+            "|---|" + "---|" * len(regimes),
+        ]
+        views = [rule_case_rows(r, rule) for r in regimes]
+        methods = list(dict.fromkeys(m for v in views for m in v["method"]))
+        for method in methods:
+            row = []
+            for v in views:
+                sel = v[v["method"] == method]
+                row.append("" if sel.empty else _case_cell(sel.iloc[0]))
+            lines.append(f"| `{method}` | " + " | ".join(row) + " |")
     lines.append("")
     return "\n".join(lines)
 
@@ -220,14 +255,15 @@ CASE_COLUMNS = [
 ]
 
 
-def rule_case_rows(regime: Regime) -> pd.DataFrame:
+def rule_case_rows(regime: Regime, name: str = "heading_rule") -> pd.DataFrame:
     """Per paper method (and ``dqn_gru_skip`` evaluated without skipping) at the last
-    checkpoint: of the heading rule's failed cases, the share each seed solves, and of its
-    solved cases, the share each seed fails; means over seeds with t-intervals."""
+    checkpoint: of the reference rule ``name``'s failed cases, the share each seed solves,
+    and of its solved cases, the share each seed fails; means over seeds with t-intervals."""
     from repro.report.claims import case_results, without_skipping_key
 
-    rule, last = regime.rule_cases, max(regime.ds.checkpoints) if regime.ds.checkpoints else None
-    if rule is None or last is None:
+    rule = regime.rule_cases.get(name)
+    last = max(regime.ds.checkpoints) if regime.ds.checkpoints else None
+    if rule is None or last is None or interim(regime.ds):
         return pd.DataFrame(columns=CASE_COLUMNS)
     solved = rule.set_index("case")["success"] == 1
     cases = case_results(regime.ds, regime.without_skipping_cases)
@@ -294,10 +330,14 @@ def _case_cell(r) -> str:
     return f"{failed}; {solved}"
 
 
+RULE_STYLES = {"heading_rule": {"color": "black"}, "clearance_rule": {"color": "tab:brown"}}
+
+
 def regimes_figure(regimes: list[Regime]):
     """Success rate and time to goal at each grid's last checkpoint, one group per regime:
-    per method the mean over seeds (marker) and the seeds (dots); the heading rule of the
-    regime's own task as short horizontal bars (solid: skip 1, dotted: skip 10)."""
+    per method the mean over seeds (marker) and the seeds (dots); the reference rules of the
+    regime's own task as short horizontal bars (black: the heading rule, brown: the clearance
+    rule; solid: skip 1, dotted: skip 10)."""
     import matplotlib.pyplot as plt
 
     from repro.report.figures import method_color
@@ -326,16 +366,21 @@ def regimes_figure(regimes: list[Regime]):
                         labelled.add(m)
                     ax.scatter([x], [np.nanmean(v)], s=40, color=method_color(m),
                                edgecolor="white", lw=0.5, label=label)  # fmt: skip
-        for rule, ls in (("heading_rule", "-"), ("heading_rule_skip10", ":")):
+        for rule, (policy, skip) in REFERENCE_RULES.items():
             s = _rule(r, rule)
             if s is None:
                 continue
-            label = method_label(rule) if i == 0 else None
-            axes[0].hlines(100 * s.success_rate, i - 0.45, i + 0.45, color="black", ls=ls,
-                           lw=1, label=label)  # fmt: skip
+            style = RULE_STYLES[policy] | {"ls": "-" if skip == 1 else ":", "lw": 1}
+            label = method_label(rule) if rule not in labelled else None
+            labelled.add(rule)
+            axes[0].hlines(100 * s.success_rate, i - 0.45, i + 0.45, label=label, **style)
             if np.isfinite(s.time_to_goal_s):
-                axes[1].hlines(s.time_to_goal_s, i - 0.45, i + 0.45, color="black", ls=ls, lw=1)
-    titles = [regime_title(r.name) for r in regimes]
+                axes[1].hlines(s.time_to_goal_s, i - 0.45, i + 0.45, **style)
+    titles = [
+        regime_title(r.name)
+        + (f"\n{r.ds.finished_runs} of {r.ds.expected_runs} runs" if interim(r.ds) else "")
+        for r in regimes
+    ]
     for ax, ylabel in (
         (axes[0], "evaluation success rate (%)"),
         (axes[1], "time to goal over successful cases (s)"),
@@ -348,8 +393,8 @@ def regimes_figure(regimes: list[Regime]):
     unique = dict(zip(labels, handles, strict=True))
     fig.legend(unique.values(), unique.keys(), loc="outside lower center", ncol=4, fontsize=7)
     fig.suptitle(
-        "Each regime at its grid's last checkpoint: seeds (dots), mean (marker), heading rule "
-        "(black bars)",
+        "Each regime at its grid's last checkpoint: seeds (dots), mean (marker), reference rules "
+        "(bars: black the heading rule, brown the clearance rule)",
         fontsize=10,
     )
     return fig
@@ -364,13 +409,13 @@ def _result(success: float, time_s: float) -> str:
 
 def headline_markdown(regimes: list[Regime]) -> str:
     """The README's results table: the paper's Table IV beside ours in every regime, each at
-    the paper's last checkpoint where the grid has it, and the heading rule as the bar that a
-    learned method has to clear."""
+    the paper's last checkpoint where the grid has it, and the reference rules as the bars
+    that a learned method has to clear."""
     from repro.report.tables import PAPER_TABLE_IV, seed_summary
 
     last = {r.name: max(r.ds.checkpoints) if r.ds.checkpoints else None for r in regimes}
     paper_at = max(PAPER_TABLE_IV[PAPER_METHODS[0]])
-    titles = [regime_title(r.name) for r in regimes]
+    titles = [_title(r) for r in regimes]
     lines = [
         "| method | paper (Table IV) | " + " | ".join(titles) + " |",
         "|---|---:|" + "---:|" * len(regimes),
@@ -383,7 +428,7 @@ def headline_markdown(regimes: list[Regime]) -> str:
             summary = seed_summary(ps[(ps["method"] == method) & (ps["episodes"] == last[r.name])])
             cells.append(_result(summary["success_rate"], summary["time_to_goal_s"]))
         lines.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
-    for rule in ("heading_rule", "heading_rule_skip10"):
+    for rule in REFERENCE_RULES:
         cells = ["–"]
         for r in regimes:
             s = _rule(r, rule)
@@ -398,7 +443,9 @@ def headline_markdown(regimes: list[Regime]) -> str:
         f"over {'/'.join(map(str, seeds))} seeds (95% intervals, per-seed values and tests: "
         "`paper_tables/table_iv.md` of each regime). The heading rule "
         "`a = clip(2 - round(phi / (pi/8)), 0, 4)` turns toward the goal and ignores the LiDAR; "
-        "it is evaluated on the same cases in each regime's task. Generated by `make figures`.",
+        "the clearance rule is the heading rule plus a LiDAR check that turns away from an "
+        "obstacle in its path. Both are evaluated on the same cases in each regime's task. "
+        "Generated by `make figures`.",
         "",
     ]
     return "\n".join(lines)

@@ -4,8 +4,9 @@ predictions fixed before any of its runs.
 ``make robotis-screen`` trains the paper's three methods with ``learner="robotis"``
 (``repro.config.LEARNERS``: the ROBOTIS example's training rule) in the paper's loop
 (``profile="ros_gazebo"``), stage 1, seeds 200-202, 1000 episodes, evaluated at 500 and
-1000 on the stage's 100 cases, into ``<data>/robotis_screen/``; the heading rule is
-evaluated in the same task (``baselines/heading_rule_skip<k>.csv``). The predictions:
+1000 on the stage's 100 cases, into ``<data>/robotis_screen/``; the reference rules
+(``repro.schema.REFERENCE_RULES``) are evaluated in the same task
+(``baselines/<rule>_skip<k>.csv``). The predictions:
 
 - P1: at 500 episodes, at least two of the three methods have a mean success rate in
   [20%, 55%] (the paper: 26-48%);
@@ -29,14 +30,13 @@ import pandas as pd
 
 from repro.report.data import load
 from repro.report.tables import PAPER_TABLE_IV, fmt_value, per_seed_eval
-from repro.schema import PAPER_METHODS, method_label
+from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
 DIR = "robotis_screen"
 SEEDS = "200-202"
 CHECKPOINTS = (500, 1000)
 P1_BAND = (0.20, 0.55)
 P2_EPISODES = 500
-HEADING_RULE_SKIPS = (1, 10)
 
 
 def screen_dir(data_dir: str | Path) -> Path:
@@ -47,8 +47,8 @@ def has_robotis_screen(data_dir: str | Path) -> bool:
     return (screen_dir(data_dir) / "runs").is_dir()
 
 
-def heading_rule_path(data_dir: str | Path, skip: int) -> Path:
-    return screen_dir(data_dir) / "baselines" / f"heading_rule_skip{skip}.csv"
+def reference_rule_path(data_dir: str | Path, policy: str, skip: int) -> Path:
+    return screen_dir(data_dir) / "baselines" / f"{policy}_skip{skip}.csv"
 
 
 def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:
@@ -115,15 +115,15 @@ def predictions(table: pd.DataFrame, max_q: dict[str, float]) -> list[dict]:
     ]
 
 
-def heading_rule(data_dir: str | Path) -> dict[int, dict]:
-    """The heading rule's Table IV numbers in the screen's task, per skip."""
+def reference_rules(data_dir: str | Path) -> dict[str, dict]:
+    """Each reference rule's Table IV numbers in the screen's task (those evaluated)."""
     out = {}
-    for k in HEADING_RULE_SKIPS:
-        path = heading_rule_path(data_dir, k)
+    for name, (policy, skip) in REFERENCE_RULES.items():
+        path = reference_rule_path(data_dir, policy, skip)
         if path.exists():
             results = pd.read_csv(path)
             ok = results["success"] == 1
-            out[k] = {
+            out[name] = {
                 "success_rate": float(ok.mean()),
                 "time_to_goal_s": float(results.loc[ok, "time_to_goal_s"].mean()),
             }
@@ -148,7 +148,7 @@ def verdict(preds: list[dict]) -> str:
 def markdown(data_dir: str | Path) -> str:
     table, max_q = summary(data_dir)
     preds = predictions(table, max_q)
-    rule = heading_rule(data_dir)
+    rule = reference_rules(data_dir)
     lines = [
         "# Can we reach the paper's numbers? The ROBOTIS learning rule (screen, exploratory)",
         "",
@@ -168,9 +168,9 @@ def markdown(data_dir: str | Path) -> str:
             f"{100 * r.success_rate:.0f}% | {fmt_value(r.time_to_goal_s, '.1f')} | "
             f"{fmt_value(100 * paper[0], '.0f')}% | {fmt_value(paper[1], '.1f')} |"
         )
-    for k, s in rule.items():
+    for name, s in rule.items():
         lines.append(
-            f"| heading rule, skip {k} (not learned) | - | - | {100 * s['success_rate']:.0f}% | "
+            f"| {method_label(name)} | - | - | {100 * s['success_rate']:.0f}% | "
             f"{fmt_value(s['time_to_goal_s'], '.1f')} | | |"
         )
     lines += ["", "| prediction | statement | numbers | verdict |", "|---|---|---|---|"]

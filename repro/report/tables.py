@@ -261,7 +261,7 @@ def table_iv_markdown(
     without_skipping_seeds: pd.DataFrame | None = None,
 ) -> str:
     """Table IV next to the paper; ``references`` (``conditions.reference_rows``) adds the
-    heading rule as marked rows that are not learned; ``without_skipping``
+    reference rules as marked rows that are not learned; ``without_skipping``
     (``without_skipping_table``, of the per-seed rows ``without_skipping_seeds``) the
     skipping runs evaluated with skip 1 as marked rows."""
 
@@ -325,10 +325,12 @@ def table_iv_markdown(
         out += [
             "",
             "Reference rows, not learned: the memoryless heading rule "
-            "`a = clip(2 - round(phi / (pi/8)), 0, 4)` on the same cases and task "
-            f"(`{references['condition'].iloc[0]}` of the conditions sweep, `make conditions`). "
-            "A method can only show that it learned more than heading to the goal where it "
-            "beats this rule.",
+            "`a = clip(2 - round(phi / (pi/8)), 0, 4)`, and the clearance rule (the heading rule "
+            "plus a LiDAR check that turns away from an obstacle in its path), on the same cases "
+            f"and task (`{references['condition'].iloc[0]}` of the conditions sweep, `make "
+            "conditions`). A method can only show that it learned more than heading to the goal "
+            "where it beats the heading rule, and more than a simple obstacle check where it "
+            "beats the clearance rule.",
             "",
             "| reference | success rate | time to goal, s | collisions | time-outs |",
             "|---|---:|---:|---:|---:|",
