@@ -29,6 +29,7 @@ def test_regime_titles():
 
 class _Ds:
     checkpoints = [500, 3000]
+    expected_runs = None  # no grid.json: never interim
 
 
 def _regime(per_method, rule=0.6):

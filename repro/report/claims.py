@@ -128,9 +128,7 @@ def _verdict(
 
 def _primary(row: dict) -> tuple[float, float]:
     """(primary Holm p, the other test's Holm p), by ``stats.PRIMARY_TEST``."""
-    if stats.PRIMARY_TEST == "permutation":
-        return row["p_permutation_holm"], row["p_holm"]
-    return row["p_holm"], row["p_permutation_holm"]
+    return stats.primary_and_other(row["p_holm"], row["p_permutation_holm"])
 
 
 def _family_name(claim: str, measure: str, episodes, pairs) -> str:

@@ -108,7 +108,7 @@ def skip_latency_tables(seeds: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame
     perm_holm = stats.holm([r["p_permutation"] for r in slopes])
     for r, ph, pp in zip(slopes, welch_holm, perm_holm, strict=True):
         r["p_holm"], r["p_permutation_holm"] = float(ph), float(pp)
-        primary, other = (pp, ph) if stats.PRIMARY_TEST == "permutation" else (ph, pp)
+        primary, other = stats.primary_and_other(ph, pp)
         diff = r["slope_with_skip"] - r["slope_without_skip"]
         if math.isfinite(primary):
             grows = "**grows with C**" if diff > 0 else "**shrinks with C**"
@@ -154,18 +154,14 @@ def skip_latency_markdown(means: pd.DataFrame, slopes: pd.DataFrame) -> str:
         "| trained in | with skip - without | "
         + " | ".join(f"C = {c:g} s" for c in cs)
         + " | slope with skip | slope without | seeds | p (Holm) "
-        f"| {'Welch' if stats.PRIMARY_TEST == 'permutation' else 'permutation'} p (Holm) "
+        f"| {stats.OTHER_TEST_NAME} p (Holm) "
         "| the skip advantage |",
         "|---|---|" + "---:|" * len(cs) + "---:|---:|---|---:|---:|---|",
     ]
     for s in slopes.itertuples():
         sel = means[(means["trained_in"] == s.trained_in) & (means["with_skip"] == s.with_skip)]
         by_c = dict(zip(sel["latency_s"], sel["difference"], strict=True))
-        primary, other = (
-            (s.p_permutation_holm, s.p_holm)
-            if stats.PRIMARY_TEST == "permutation"
-            else (s.p_holm, s.p_permutation_holm)
-        )
+        primary, other = stats.primary_and_other(s.p_holm, s.p_permutation_holm)
         p, p_other = ("-" if not math.isfinite(x) else f"{x:.2g}" for x in (primary, other))
         lines.append(
             f"| {s.trained_in} | `{s.with_skip}` - `{s.without_skip}` | "

@@ -67,10 +67,8 @@ def _cell(r) -> str:
     verdict = VERDICT_WORDS.get(r.verdict, r.verdict)
     means = f"{_num(r.mean_better)} vs {_num(r.mean_worse)}"
     p_perm = getattr(r, "p_permutation_holm", math.nan)  # absent in hand-made tables
-    p_primary, p_other = (
-        (p_perm, r.p_holm) if stats.PRIMARY_TEST == "permutation" else (r.p_holm, p_perm)
-    )
-    other_name = "Welch" if stats.PRIMARY_TEST == "permutation" else "permutation"
+    p_primary, p_other = stats.primary_and_other(r.p_holm, p_perm)
+    other_name = stats.OTHER_TEST_NAME
     d = f"d = {r.cohens_d:.2g}" if math.isfinite(r.cohens_d) else "d: -"
     if math.isfinite(p_primary):
         other = f", {other_name} {p_other:.2g}" if math.isfinite(p_other) else ""

@@ -21,9 +21,22 @@ import numpy as np
 from scipy import optimize, stats
 
 PRIMARY_TEST = "permutation"
+OTHER_TEST_NAME = "Welch" if PRIMARY_TEST == "permutation" else "permutation"
+"""How the tables name the test beside the primary one."""
+
+
+def primary_and_other(p_welch: float, p_permutation: float) -> tuple[float, float]:
+    """(the primary test's p, the other test's p), by ``PRIMARY_TEST``; each table stores
+    both (``p_holm`` is Welch's, ``p_permutation_holm`` the permutation test's)."""
+    if PRIMARY_TEST == "permutation":
+        return p_permutation, p_welch
+    return p_welch, p_permutation
+
 
 __all__ = [
     "PRIMARY_TEST",
+    "OTHER_TEST_NAME",
+    "primary_and_other",
     "bootstrap_ci",
     "coverage",
     "permutation_test",
