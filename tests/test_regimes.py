@@ -25,6 +25,7 @@ def test_regime_titles():
     assert regime_title("ros_gazebo") == "paper's loop, stage 1"
     assert regime_title("ros_gazebo_stage2") == "paper's loop, stage 2 (obstacles)"
     assert regime_title("ideal_stage3") == "ideal task, stage 3 (obstacles)"
+    assert regime_title("robotis_screen") == "paper's loop, stage 1, ROBOTIS learner (screen)"
 
 
 class _Ds:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from repro.report import stats
+from repro.report import robotis, stats
 from repro.report.conditions import pct
 from repro.report.data import Dataset
 from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
@@ -51,6 +51,8 @@ class Regime:
 
 def regime_title(name: str) -> str:
     """A column header: what the regime's task is."""
+    if name == robotis.DIR:
+        return "paper's loop, stage 1, ROBOTIS learner (screen)"
     m = re.fullmatch(r"(ideal|ros_gazebo)(?:_stage(\d))?", name)
     if not m:
         return name
