@@ -210,5 +210,18 @@ def test_the_screen_predictions_are_judged_as_fixed():
     assert "does not explain" in robotis.verdict(ours)
     unfinished = robotis.predictions(table((0.3, 0.3, 0.3), (0.5, float("nan"), 0.5)), {})
     assert [p["holds"] for p in unfinished] == [True, None, None]
-    assert unfinished[2]["numbers"] == "50% vs not trained yet vs 50%"
+    assert unfinished[2]["numbers"] == "50% vs not finished vs 50%"
     assert "incomplete" in robotis.verdict(unfinished)
+    nan = float("nan")
+    # P1 is decided once two methods are out of the band, whatever the third does
+    early = robotis.predictions(table((0.99, nan, 1.0), (1.0, nan, 1.0)), {"dqn": 40.0})
+    assert [p["holds"] for p in early] == [False, False, None]
+    assert "does not explain" in robotis.verdict(early)
+    assert robotis.predictions(table((0.99, nan, nan), (nan,) * 3), {})[0]["holds"] is None
+    # a method counts only with every seed of the screen: one seed's 30% decides nothing
+    partial = table((0.3, 0.3, 0.9), (0.5,) * 3)
+    partial.loc[partial["method"] == "dqn_gru", "seeds"] = 1
+    assert robotis.predictions(partial, {})[0]["holds"] is None
+    assert robotis.predictions(partial, {})[0]["numbers"] == (
+        "dqn 30%, dqn_gru not finished, dqn_gru_skip 90%"
+    )

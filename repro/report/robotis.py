@@ -34,6 +34,7 @@ from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
 DIR = "robotis_screen"
 SEEDS = "200-202"
+N_SEEDS = len(range(int(SEEDS.split("-")[0]), int(SEEDS.split("-")[1]) + 1))
 CHECKPOINTS = (500, 1000)
 P1_BAND = (0.20, 0.55)
 P2_EPISODES = 500
@@ -77,28 +78,33 @@ def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:
 
 
 def _success(table: pd.DataFrame, method: str, episodes: int) -> float:
+    """A method's mean success over the screen's seeds; NaN until every seed has it."""
     if table.empty:  # a screen with no evaluation yet: no columns either
         return math.nan
     sel = table[(table["method"] == method) & (table["episodes"] == episodes)]
-    return float(sel["success_rate"].iloc[0]) if len(sel) else math.nan
+    whole = len(sel) and int(sel["seeds"].iloc[0]) == N_SEEDS
+    return float(sel["success_rate"].iloc[0]) if whole else math.nan
 
 
 def predictions(table: pd.DataFrame, max_q: dict[str, float]) -> list[dict]:
-    """P1-P3 with the numbers they rest on; ``holds`` is None where data is missing."""
+    """P1-P3 with the numbers they rest on (each method's mean over all the screen's seeds);
+    ``holds`` is None while the data could still go either way. P1 is decided once two
+    methods are in the band, or once too few methods are left that could be."""
     at500 = {m: _success(table, m, 500) for m in PAPER_METHODS}
     at1000 = {m: _success(table, m, 1000) for m in PAPER_METHODS}
-    complete500 = all(math.isfinite(v) for v in at500.values())
     complete1000 = all(math.isfinite(v) for v in at1000.values())
     in_band = [m for m, v in at500.items() if P1_BAND[0] <= v <= P1_BAND[1]]
+    open_500 = [m for m, v in at500.items() if not math.isfinite(v)]
+    p1 = True if len(in_band) >= 2 else (False if len(in_band) + len(open_500) < 2 else None)
     q = max_q.get("dqn", math.nan)
     order = [at1000[m] for m in ("dqn_gru_skip", "dqn_gru", "dqn")]
-    pct = lambda v: f"{100 * v:.0f}%" if math.isfinite(v) else "not trained yet"  # noqa: E731
+    pct = lambda v: f"{100 * v:.0f}%" if math.isfinite(v) else "not finished"  # noqa: E731
     return [
         {
             "prediction": "P1",
             "statement": "at 500 episodes at least two methods have mean success in [20%, 55%]",
             "numbers": ", ".join(f"{m} {pct(v)}" for m, v in at500.items()),
-            "holds": len(in_band) >= 2 if complete500 else None,
+            "holds": p1,
         },
         {
             "prediction": "P2",
