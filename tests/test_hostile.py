@@ -17,6 +17,7 @@ from test_run_integrity import fast, interrupted, one_line
 from repro import artifacts, runs
 from repro.__main__ import main
 from repro.runs import RunConflict, RunLock, run_dir
+from repro.schema import REFERENCE_RULES
 from repro.train import train
 
 
@@ -190,7 +191,8 @@ def swept(tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
     cfg = make_run_config("dqn", episodes=2, checkpoints=(2,), eval_episodes=2, snapshot_every=1)
     train(cfg, [0], data / "runs", progress=False)
-    assert C.run_sweep(data, eval_episodes=3, jobs=1, progress=False, only=["ideal"]) == 3
+    computed = C.run_sweep(data, eval_episodes=3, jobs=1, progress=False, only=["ideal"])
+    assert computed == len(REFERENCE_RULES) + 1  # the reference rules and the run
     return data
 
 
