@@ -225,3 +225,18 @@ def test_the_screen_predictions_are_judged_as_fixed():
     assert robotis.predictions(partial, {})[0]["numbers"] == (
         "dqn 30%, dqn_gru not finished, dqn_gru_skip 90%"
     )
+
+
+def test_the_screen_summary_counts_a_method_only_with_every_seed(tmp_path):
+    from test_report import write_run
+
+    from repro.report import robotis
+
+    screen = robotis.screen_dir(tmp_path)
+    for method, seeds in (("dqn", (200, 201, 202)), ("dqn_gru", (200,))):
+        for seed in seeds:
+            write_run(screen / "runs" / method / f"seed{seed}", method, seed, 500, (500, 1000))
+    table, max_q = robotis.summary(tmp_path)
+    assert set(max_q) == {"dqn"}  # the GRU has 1 of 3 seeds: no mean max-Q yet
+    p1, _, p3 = robotis.predictions(table, max_q)
+    assert "dqn_gru not finished" in p1["numbers"] and p3["holds"] is None

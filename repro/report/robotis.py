@@ -54,7 +54,8 @@ def reference_rule_path(data_dir: str | Path, policy: str, skip: int) -> Path:
 
 def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:
     """Per method and checkpoint: seeds, mean success and time to goal over seeds; and per
-    method the mean of ``mean_max_q`` over training episodes 1-500 and seeds."""
+    method with every seed of the screen, the mean of ``mean_max_q`` over training episodes
+    1-500 and seeds."""
     ds = load(screen_dir(data_dir))
     per_seed = per_seed_eval(ds)
     rows = []
@@ -72,7 +73,7 @@ def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:
     for method in PAPER_METHODS:
         runs = [r for r in ds.runs_of(method) if r.episodes is not None]
         early = [r.episodes.loc[r.episodes["episode"] <= P2_EPISODES, "mean_max_q"] for r in runs]
-        if early and all(len(e) == P2_EPISODES for e in early):
+        if len(early) == N_SEEDS and all(len(e) == P2_EPISODES for e in early):
             max_q[method] = float(sum(e.mean() for e in early) / len(early))
     return pd.DataFrame(rows), max_q
 
