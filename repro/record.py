@@ -117,18 +117,18 @@ def policy_source(
         if p.action_skip != config.agent.action_skip:
             label += f", evaluated with skip {p.action_skip}"
         digest = sha256_file(Path(run) / f"checkpoint_{checkpoint}.pt")
-        source = Source(p, config.task, config.eval_seed, label, digest)
+        task = with_task_overrides(config.task, stage=stage, profile=profile)
+        source = Source(p, task, config.eval_seed, label, digest)
     elif policy in REFERENCE_POLICIES:
         from repro.evaluate import reference_policy
 
         config = RunConfig()
-        task = with_task_overrides(config.task, stage=stage, profile=profile)
+        task = with_task_overrides(config.task, stage=stage, profile=profile)  # its beam layout
         label = policy.replace("_", " ") + (f", skip {skip}" if skip != 1 else "")
         source = Source(reference_policy(policy, task, skip), task, config.eval_seed, label)
     else:
         choices = " or ".join(REFERENCE_POLICIES)
         raise ValueError(f"unknown policy {policy!r}; choose --run DIR or --policy {choices}")
-    source.task = with_task_overrides(source.task, stage=stage, profile=profile)
     if stage is not None:
         source.label += f", stage {stage}"
     if source.task.profile != "ideal":

@@ -33,8 +33,9 @@ from repro.report.tables import PAPER_TABLE_IV, fmt_value, per_seed_eval
 from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
 DIR = "robotis_screen"
-SEEDS = "200-202"
-N_SEEDS = len(range(int(SEEDS.split("-")[0]), int(SEEDS.split("-")[1]) + 1))
+SEED_LIST = tuple(range(200, 203))
+SEEDS = f"{SEED_LIST[0]}-{SEED_LIST[-1]}"
+N_SEEDS = len(SEED_LIST)
 CHECKPOINTS = (500, 1000)
 P1_BAND = (0.20, 0.55)
 P2_EPISODES = 500
