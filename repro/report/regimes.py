@@ -376,8 +376,9 @@ def regimes_figure(regimes: list[Regime]):
             axes[0].hlines(100 * s.success_rate, i - 0.45, i + 0.45, label=label, **style)
             if np.isfinite(s.time_to_goal_s):
                 axes[1].hlines(s.time_to_goal_s, i - 0.45, i + 0.45, **style)
+    # One line per part of the title: four regimes side by side do not fit one line each.
     titles = [
-        regime_title(r.name)
+        regime_title(r.name).replace(", ", "\n", 1)
         + (f"\n{r.ds.finished_runs} of {r.ds.expected_runs} runs" if interim(r.ds) else "")
         for r in regimes
     ]
