@@ -208,15 +208,22 @@ def test_the_screen_predictions_are_judged_as_fixed():
     ours = robotis.predictions(table((0.9, 1.0, 0.55), (1.0, 1.0, 1.0)), {"dqn": 40.0})
     assert [p["holds"] for p in ours] == [False, False, False]  # one in band; ties do not order
     assert "does not explain" in robotis.verdict(ours)
-    unfinished = robotis.predictions(table((0.3, 0.3, 0.3), (0.5, float("nan"), 0.5)), {})
+    unfinished = robotis.predictions(table((0.3, 0.3, 0.3), (0.5, float("nan"), 0.6)), {})
     assert [p["holds"] for p in unfinished] == [True, None, None]
-    assert unfinished[2]["numbers"] == "50% vs not finished vs 50%"
+    assert unfinished[2]["numbers"] == "60% vs not finished vs 50%"
     assert "incomplete" in robotis.verdict(unfinished)
     nan = float("nan")
     # P1 is decided once two methods are out of the band, whatever the third does
     early = robotis.predictions(table((0.99, nan, 1.0), (1.0, nan, 1.0)), {"dqn": 40.0})
-    assert [p["holds"] for p in early] == [False, False, None]
+    assert [p["holds"] for p in early] == [False, False, False]  # P3: skip 100% = dqn 100%
     assert "does not explain" in robotis.verdict(early)
+    # P3 is decided once two finished methods are out of its order, not before
+    p3 = lambda at1000: robotis.predictions(table((0.3,) * 3, at1000), {})[2]["holds"]  # noqa: E731
+    assert p3((0.5, nan, 0.9)) is None
+    assert p3((0.5, 0.7, nan)) is None
+    assert p3((0.6, 0.5, nan)) is False
+    assert p3((nan, 0.8, 0.8)) is False
+    assert p3((0.5, 0.7, 0.9)) is True
     assert robotis.predictions(table((0.99, nan, nan), (nan,) * 3), {})[0]["holds"] is None
     # a method counts only with every seed of the screen: one seed's 30% decides nothing
     partial = table((0.3, 0.3, 0.9), (0.5,) * 3)

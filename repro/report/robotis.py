@@ -88,13 +88,22 @@ def _success(table: pd.DataFrame, method: str, episodes: int) -> float:
     return float(sel["success_rate"].iloc[0]) if whole else math.nan
 
 
+def _ordered(values: list[float]) -> bool | None:
+    """Whether ``values`` strictly decrease; decided as soon as two finished ones are out of
+    order (ties do not order), whatever an unfinished one does; else None until all are in."""
+    done = [(i, v) for i, v in enumerate(values) if math.isfinite(v)]
+    if any(a <= b for k, (_, a) in enumerate(done) for _, b in done[k + 1 :]):
+        return False
+    return True if len(done) == len(values) else None
+
+
 def predictions(table: pd.DataFrame, max_q: dict[str, float]) -> list[dict]:
     """P1-P3 with the numbers they rest on (each method's mean over all the screen's seeds);
     ``holds`` is None while the data could still go either way. P1 is decided once two
-    methods are in the band, or once too few methods are left that could be."""
+    methods are in the band, or once too few methods are left that could be; P3 once two
+    finished methods are out of its order."""
     at500 = {m: _success(table, m, 500) for m in PAPER_METHODS}
     at1000 = {m: _success(table, m, 1000) for m in PAPER_METHODS}
-    complete1000 = all(math.isfinite(v) for v in at1000.values())
     in_band = [m for m, v in at500.items() if P1_BAND[0] <= v <= P1_BAND[1]]
     open_500 = [m for m, v in at500.items() if not math.isfinite(v)]
     p1 = True if len(in_band) >= 2 else (False if len(in_band) + len(open_500) < 2 else None)
@@ -118,7 +127,7 @@ def predictions(table: pd.DataFrame, max_q: dict[str, float]) -> list[dict]:
             "prediction": "P3",
             "statement": "at 1000 episodes dqn_gru_skip > dqn_gru > dqn in mean success",
             "numbers": " vs ".join(pct(v) for v in order),
-            "holds": bool(order[0] > order[1] > order[2]) if complete1000 else None,
+            "holds": _ordered(order),
         },
     ]
 
