@@ -20,12 +20,12 @@ DATA          ?= data
 # The task regime. With no PROFILE, make reproduce trains both stage-1 regimes: the paper's
 # ROS-Gazebo loop first (data/ros_gazebo), then the ideal task (data/runs). PROFILE=ideal or
 # ros_gazebo trains one regime; STAGE=2|3 picks the stage (of both regimes without PROFILE).
-# Each regime has its own data directory (data/ros_gazebo, data/ros_gazebo_stage2,
-# data/ideal_stage3, ...; the ideal stage 1 stays in data/runs).
+# Each regime has its own data directory, which repro reproduce chooses (repro/layout.py:
+# data/ros_gazebo, data/ros_gazebo_stage2, data/ideal_stage3, ...; the ideal stage 1 stays in
+# data/runs).
 PROFILE       ?=
 STAGE         ?= 1
 REGIME_PROFILES := $(or $(PROFILE),ros_gazebo ideal)
-regime_data    = $(DATA)$(if $(filter-out ideal,$(1)),/$(1)$(if $(filter-out 1,$(STAGE)),_stage$(STAGE)),$(if $(filter-out 1,$(STAGE)),/ideal_stage$(STAGE)))
 FIGURES       ?= figures
 TABLES        ?= paper_tables
 # The report and the README quote paper_tables/ and figures/gifs/captions.md: refreshed only
@@ -50,7 +50,7 @@ reproduce: $(STAMP)
 	$(foreach p,$(REGIME_PROFILES),$(PY) -m repro reproduce --methods $(METHODS) \
 	  --num-seeds $(SEEDS) $(if $(EPISODES),--episodes $(EPISODES)) \
 	  --checkpoints $(CHECKPOINTS) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) \
-	  --data $(call regime_data,$(p)) --profile $(p) --stage $(STAGE) --update $(UPDATE) &&) true
+	  --data-root $(DATA) --profile $(p) --stage $(STAGE) --update $(UPDATE) &&) true
 	$(MAKE) figures
 
 # Ablations (not in the paper): dropout, history without recurrence, skipping without the

@@ -48,12 +48,11 @@ def load_policy(run_dir, checkpoint: int, device: str = "cpu", action_skip: int 
     ``repro.agents.policy`` for ``reset``, ``__call__``, ``predict`` and ``q_values``.
     """
     import numbers
-    from pathlib import Path
 
     import torch
 
     from repro.agents.policy import GreedyPolicy
-    from repro.runs import load_run_checkpoint, missing_checkpoint
+    from repro.runs import load_run_checkpoint, require_checkpoint
 
     if not isinstance(checkpoint, numbers.Integral) or isinstance(checkpoint, bool):
         raise TypeError(f"checkpoint must be an int (episodes), got {checkpoint!r}")
@@ -66,8 +65,7 @@ def load_policy(run_dir, checkpoint: int, device: str = "cpu", action_skip: int 
         raise ValueError(f"action_skip must be None or an int >= 1, got {action_skip!r}")
     if torch.device(device).type == "cuda" and not torch.cuda.is_available():
         raise RuntimeError(f"device {device!r}: no CUDA GPU is available on this machine")
-    if not (Path(run_dir) / f"checkpoint_{checkpoint}.pt").exists():
-        raise FileNotFoundError(missing_checkpoint(run_dir, checkpoint))
+    require_checkpoint(run_dir, checkpoint)
     config, net, _meta = load_run_checkpoint(run_dir, checkpoint, device=device)
     skip = config.agent.action_skip if action_skip is None else int(action_skip)
     policy = GreedyPolicy(net.eval(), config.agent.history, skip)

@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from repro import layout
 from repro.config import LEARNERS, METHODS, ConfigError, RunConfig, field_docs, make_run_config
 from repro.schema import ABLATION_METHODS, PAPER_METHODS, REFERENCE_POLICIES
 
@@ -21,6 +22,7 @@ DESCRIPTION = (
     "exit status 2; nothing already written is touched."
 )
 RUN_DEFAULTS = RunConfig()
+DATA = "data"  # the data directory every command reads or writes by default
 RUN_DOCS = field_docs(RunConfig)
 
 
@@ -330,7 +332,17 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
     seeds.add_argument("--num-seeds", type=positive_int, help="N means seeds 0..N-1")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
-    p.add_argument("--data", default="data", help="data directory (default data)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--data",
+        help="the grid's directory (default: its regime's under --data-root: data for the ideal "
+        "task's stage 1, data/ros_gazebo, data/ros_gazebo_stage2, data/ideal_stage3, ...)",
+    )
+    where.add_argument(
+        "--data-root",
+        default=DATA,
+        help=f"the data directory the grid's regime directory is under (default {DATA})",
+    )
     p.add_argument(
         "--executor",
         choices=["local", "slurm", "submitit-local"],
@@ -351,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("figures", help="Fig. 6/7, success rate, trajectories, Table IV")
     p.add_argument(
-        "--data", type=existing_dir, default="data", help="data directory (default data)"
+        "--data", type=existing_dir, default=DATA, help=f"data directory (default {DATA})"
     )
     p.add_argument("--figures", default="figures", help="figures directory (default figures)")
     p.add_argument(
@@ -370,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the conditions sweep: every finished run and the heading rule, "
         "evaluated under the fixed list of task conditions (cached; no training)",
     )
-    p.add_argument("--data", type=existing_dir, default="data", help="data directory")
+    p.add_argument("--data", type=existing_dir, default=DATA, help="data directory")
     p.add_argument("--eval-episodes", type=case_count, default=100, help="cases per evaluation")
     p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -385,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "status", help="where the grids under a data directory stand (safe beside a running grid)"
     )
-    p.add_argument("--data", type=existing_dir, default="data", help="data directory")
+    p.add_argument("--data", type=existing_dir, default=DATA, help="data directory")
 
     p = sub.add_parser(
         "export", help="a run's checkpoint as an ONNX model for a robot (needs onnx, onnxruntime)"
@@ -689,13 +701,14 @@ def cmd_evaluate(args) -> int:
 
     from repro import artifacts, numerics
     from repro.evaluate import evaluate_model, make_cases, summarize
-    from repro.runs import load_run_checkpoint, missing_checkpoint, verify_recorded
+    from repro.runs import load_run_checkpoint, require_checkpoint, verify_recorded
 
     torch.set_num_threads(1)
     device = check_device(args.device)
-    path = args.run / f"checkpoint_{args.checkpoint}.pt"
-    if not path.exists():
-        raise UsageError(missing_checkpoint(args.run, args.checkpoint))
+    try:
+        path = require_checkpoint(args.run, args.checkpoint)
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
     config, net, meta = load_run_checkpoint(args.run, args.checkpoint, device=device)
     cases = make_cases(config.task, args.episodes, config.eval_seed)
     own_skip = config.agent.action_skip
@@ -723,7 +736,7 @@ def cmd_evaluate(args) -> int:
         f"time to goal {format_time_to_goal(s['time_to_goal_s'])}, "
         f"collisions {s['collision_rate']:.2f} over {args.episodes} cases -> {out}"
     )
-    recorded = args.run / f"eval_{args.checkpoint}.csv"
+    recorded = layout.eval_path(args.run, args.checkpoint)
     if recorded.exists() and args.episodes == config.eval_episodes and skip == own_skip:
         verify_recorded(args.run, recorded.name)
         same = recorded.read_bytes() == out.read_bytes()
@@ -846,7 +859,8 @@ def cmd_reproduce(args) -> int:
     check_device(args.device)
     if args.seeds is None:
         args.seeds = list(range(args.num_seeds or 5))
-    data = Path(args.data)
+    task = configs[0].task  # every method of a grid trains in one task (the options' task)
+    data = Path(args.data or layout.regime_dir(args.data_root, task.profile, task.stage))
     finished = check_grid(configs, args.seeds, data / "runs", force_restart=args.force_restart)
     total = len(configs) * len(args.seeds)
     print(f"{data}: {finished} of {total} runs already finished", flush=True)

@@ -12,11 +12,12 @@ import hashlib
 import io
 import json
 import os
-import re
 import tempfile
 from pathlib import Path
 
-MANIFEST = "manifest.json"
+from repro import layout
+
+MANIFEST = layout.MANIFEST
 MANIFEST_FORMAT = 1
 
 
@@ -180,19 +181,16 @@ def verify_run(run_dir: str | os.PathLike) -> dict:
     return manifest
 
 
-_SEED_DIR = re.compile(r"^seed(\d+)$")
-
-
 def check_place(run_dir: str | os.PathLike, recorded: dict, source) -> None:
     """A run's record (its manifest, or config.json: ``source``) must name the method and
     seed of its directory ``<method>/seed<k>``, so that a run copied under another method or
     seed is refused by every reader alike (``repro figures``, ``evaluate``, ``load_policy``).
     A directory not named ``seed<k>`` has no place to check."""
     run_dir = Path(run_dir).resolve()
-    m = _SEED_DIR.match(run_dir.name)
-    if m is None:
+    seed = layout.parse_seed_dir(run_dir.name)
+    if seed is None:
         return
-    place = {"method": run_dir.parent.name, "seed": int(m.group(1))}
+    place = {"method": run_dir.parent.name, "seed": seed}
     for key, value in place.items():
         if key in recorded and recorded[key] != value:
             raise CorruptFileError(

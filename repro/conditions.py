@@ -40,7 +40,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from repro import artifacts, lifecycle, numerics
+from repro import artifacts, layout, lifecycle, numerics
 from repro.config import EVAL_SEED, TaskConfig, task_dict
 from repro.schema import ENV_PROFILE_OPTIONS, REFERENCE_RULES
 
@@ -115,7 +115,7 @@ def conditions() -> list[Condition]:
         for stage in (2, 3):
             out.append(
                 Condition(
-                    f"{profile}_stage{stage}",
+                    layout.regime_name(profile, stage),
                     f"{profile}, stage {stage} ({'static' if stage == 2 else 'moving'} cylinders)",
                     {"profile": profile, "stage": stage},
                 )
@@ -150,14 +150,8 @@ class Item:
     action_skip: int | None = None  # held at evaluation; None: the policy's own
 
     def path(self, data: Path) -> Path:
-        return (
-            Path(data)
-            / "conditions"
-            / self.condition.name
-            / self.source
-            / self.method
-            / f"seed{self.seed}"
-            / f"eval_{self.checkpoint}.csv"
+        return layout.conditions_eval_path(
+            data, self.condition.name, self.source, self.method, self.seed, self.checkpoint
         )
 
 
@@ -186,7 +180,7 @@ def _spec(item: Item, eval_episodes: int, task: TaskConfig) -> dict:
     if item.action_skip is not None:  # only then: the other specs stay what they were
         spec["action_skip"] = item.action_skip
     if item.run is not None:
-        ckpt = Path(item.run) / f"checkpoint_{item.checkpoint}.pt"
+        ckpt = layout.checkpoint_path(item.run, item.checkpoint)
         spec["checkpoint_sha256"] = artifacts.sha256_file(ckpt)
     return spec
 
@@ -243,19 +237,14 @@ def _is_current(item: Item, data: Path, eval_episodes: int) -> bool:
     return stored == spec
 
 
-NOT_RUN_SOURCES = ("runs", "conditions", "supplementary", "screen")
-
-
 def run_sources(data: Path) -> dict[str, Path]:
-    """Training regimes with finished runs: ``runs`` (the default grid, ``<data>/runs``) and
-    each ``<data>/<regime>/runs`` (``make reproduce PROFILE=... STAGE=...``); the screen and
-    the supplementary runs are not part of the sweep."""
-    data = Path(data)
-    found = {"runs": data / "runs"}
-    for d in sorted(data.iterdir()) if data.is_dir() else []:
-        if d.is_dir() and d.name not in NOT_RUN_SOURCES:
-            found[d.name] = d / "runs"
-    return {k: v for k, v in found.items() if any(v.glob("*/seed*/manifest.json"))}
+    """The grids the sweep evaluates (``layout.Grid.swept``) that have finished runs, as
+    {source name: runs directory}: ``runs`` (the main grid) first, then by name."""
+    swept = sorted(
+        (g for g in layout.grids(data) if g.swept), key=lambda g: (g.kind != layout.MAIN, g.source)
+    )
+    found = {g.source: g.runs for g in swept}
+    return {k: v for k, v in found.items() if any(v.glob(f"*/seed*/{layout.MANIFEST}"))}
 
 
 def plan(data: Path, only: list[str] | None = None) -> list[Item]:
@@ -327,7 +316,7 @@ def run_sweep(
     # The whole fixed list, whatever ``only`` computes: the report reads its conditions (and
     # their order) from this file, so computing one family must not drop the others.
     artifacts.atomic_write_json(
-        data / "conditions" / "conditions.json", [dataclasses.asdict(c) for c in conditions()]
+        layout.conditions_list_path(data), [dataclasses.asdict(c) for c in conditions()]
     )
     todo = [it for it in items if not _is_current(it, data, eval_episodes)]
     if not todo:

@@ -72,6 +72,7 @@ def metadata(run_dir: str | Path, checkpoint: int, config, meta: dict) -> dict[s
     """The model's metadata: everything a robot-side loop needs besides the weights."""
     from repro import artifacts, numerics
     from repro import env as nav
+    from repro.layout import checkpoint_path
 
     options = config.task.profile_options()
     layout = options["beam_layout"]
@@ -89,7 +90,7 @@ def metadata(run_dir: str | Path, checkpoint: int, config, meta: dict) -> dict[s
         "goal_terms_rounded": options["odometry"] == "ground_truth_30hz",  # to 2 decimals
         "seed": meta["seed"],
         "checkpoint": checkpoint,
-        "checkpoint_sha256": artifacts.sha256_file(Path(run_dir) / f"checkpoint_{checkpoint}.pt"),
+        "checkpoint_sha256": artifacts.sha256_file(checkpoint_path(run_dir, checkpoint)),
         "numerics": numerics.numerics_of(json.loads(meta["versions"])),
     }
     return {k: json.dumps(values[k]) for k in METADATA_KEYS}

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from repro import layout
 from repro.schema import REFERENCE_POLICIES
 
 VIEW = 480
@@ -116,7 +117,7 @@ def policy_source(
         label = f"{config.method} {Path(run).name}, checkpoint {checkpoint}"
         if p.action_skip != config.agent.action_skip:
             label += f", evaluated with skip {p.action_skip}"
-        digest = sha256_file(Path(run) / f"checkpoint_{checkpoint}.pt")
+        digest = sha256_file(layout.checkpoint_path(run, checkpoint))
         task = with_task_overrides(config.task, stage=stage, profile=profile)
         source = Source(p, task, config.eval_seed, label, digest)
     elif policy in REFERENCE_POLICIES:

@@ -1,6 +1,7 @@
 """A run directory on disk: its layout, checkpoints, resume snapshots, manifest and versions.
 
-One training run (a method and a seed) lives in ``<out>/<method>/seed<k>/``:
+One training run (a method and a seed) lives in ``<out>/<method>/seed<k>/`` (the names are
+``repro.layout``'s):
 
     config.json           the run's config, written when the run starts
     episodes.csv          one row per episode (schema.EPISODE_COLUMNS): Fig. 6 and Fig. 7 data;
@@ -26,7 +27,6 @@ import io
 import json
 import os
 import platform
-import re
 import shutil
 import stat
 import sys
@@ -37,13 +37,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from repro import artifacts, numerics, schema
+from repro import artifacts, layout, numerics, schema
 from repro import env as nav
 from repro.agents.networks import StackedQNetwork
 from repro.config import ConfigError, RunConfig, run_config_from_dict
 
 SNAPSHOT_FORMAT = 2  # 2: state.pt holds {"format", "sha256", "state": torch.save bytes}
-LOCK = ".lock"
+LOCK = layout.LOCK
 # Config keys that cannot change a result, so a run may resume with another value.
 RESULT_NEUTRAL_KEYS = {"snapshot_every"}
 # Source files of the training path: their hash is the code version, recorded as provenance
@@ -59,28 +59,36 @@ TRAINING_PATH = [
 ]
 
 
-def run_dir(out: str | Path, method: str, seed: int) -> Path:
-    return Path(out) / method / f"seed{seed}"
+run_dir = layout.run_dir
 
 
 def missing_checkpoint(directory: str | Path, episode: int) -> str:
     """Why ``<directory>/checkpoint_<episode>.pt`` cannot be loaded, and what can: the
     run's checkpoints in episode order, or, for a method's directory, its seed runs."""
     directory = Path(directory)
-    path = directory / f"checkpoint_{episode}.pt"
+    path = layout.checkpoint_path(directory, episode)
     seeds = sorted(
-        (p for p in directory.glob("seed*") if p.is_dir() and _SEED_DIR.match(p.name)),
-        key=lambda p: int(p.name[4:]),
+        (
+            p
+            for p in directory.glob("seed*")
+            if p.is_dir() and layout.parse_seed_dir(p.name) is not None
+        ),
+        key=lambda p: layout.parse_seed_dir(p.name),
     )
-    if seeds and not any(directory.glob("checkpoint_*.pt")):
+    found = layout.checkpoints_in(directory)
+    if seeds and not found:
         names = ", ".join(p.name for p in seeds)
         return f"{directory} is a method's directory, not a run: pass one of its runs ({names})"
-    found = sorted(
-        int(m.group(1))
-        for p in directory.glob("checkpoint_*.pt")
-        if (m := re.fullmatch(r"checkpoint_(\d+)\.pt", p.name))
-    )
     return f"no {path}; available: {', '.join(map(str, found)) or 'none'}"
+
+
+def require_checkpoint(directory: str | Path, episode: int) -> Path:
+    """``<directory>/checkpoint_<episode>.pt``; FileNotFoundError (``missing_checkpoint``'s
+    line) when there is none."""
+    path = layout.checkpoint_path(directory, episode)
+    if not path.exists():
+        raise FileNotFoundError(missing_checkpoint(directory, episode))
+    return path
 
 
 def is_finished(directory: Path) -> bool:
@@ -205,7 +213,7 @@ def check_run(directory: Path, config: RunConfig, force_restart: bool = False) -
         print(f"moved {directory} aside to {moved} ({'; '.join(problems)})", file=sys.stderr)
         return "new"
     if is_finished(directory):
-        shutil.rmtree(directory / "snapshot", ignore_errors=True)
+        shutil.rmtree(directory / layout.SNAPSHOT, ignore_errors=True)
         return "finished"
     return "resume" if has_snapshot(directory) else "new"
 
@@ -360,9 +368,6 @@ def load_checkpoint(
     return config, net, meta
 
 
-_SEED_DIR = re.compile(r"^seed(\d+)$")
-
-
 def load_run_checkpoint(
     directory: str | Path, episode: int, device: str = "cpu"
 ) -> tuple[RunConfig, StackedQNetwork, dict]:
@@ -371,7 +376,7 @@ def load_run_checkpoint(
     its method, seed, episode and config against the run directory (``<method>/seed<k>``,
     which its manifest must match too, and its manifest or config.json)."""
     directory = Path(directory)
-    path = directory / f"checkpoint_{episode}.pt"
+    path = layout.checkpoint_path(directory, episode)
     verify_recorded(directory, path.name)
     manifest = artifacts.read_manifest(directory)
     stored = None
@@ -387,8 +392,8 @@ def load_run_checkpoint(
     expected = {"episode": episode}
     if manifest is not None:
         expected.update(method=manifest.get("method"), seed=manifest.get("seed"))
-    if m := _SEED_DIR.match(directory.resolve().name):
-        expected["seed"] = int(m.group(1))
+    if (seed := layout.parse_seed_dir(directory.resolve().name)) is not None:
+        expected["seed"] = seed
         expected["method"] = directory.resolve().parent.name
     for key, value in expected.items():
         if meta.get(key) != value:
@@ -431,17 +436,16 @@ def write_logs(directory: Path, rows: list, timing: list) -> None:
 def write_evaluation(directory: Path, episode: int, results, paths) -> dict[str, str]:
     """eval_<n>.csv and paths_<n>.csv; returns {name: sha256} of what was written."""
     return {
-        f"{kind}_{episode}.csv": artifacts.atomic_write_csv(directory / f"{kind}_{episode}.csv", f)
-        for kind, f in (("eval", results), ("paths", paths))
+        path.name: artifacts.atomic_write_csv(path, f)
+        for path, f in (
+            (layout.eval_path(directory, episode), results),
+            (layout.paths_path(directory, episode), paths),
+        )
     }
 
 
-CHECKPOINT_FILES = (("checkpoint", "pt"), ("eval", "csv"), ("paths", "csv"))
-
-
-def checkpoint_files(checkpoints) -> list[str]:
-    """The files a run writes at each of ``checkpoints`` (weights, evaluation, paths)."""
-    return [f"{kind}_{c}.{ext}" for c in checkpoints for kind, ext in CHECKPOINT_FILES]
+CHECKPOINT_FILES = layout.CHECKPOINT_FILES
+checkpoint_files = layout.checkpoint_files
 
 
 # -- what a run wrote: {name: sha256}, recorded when written, checked before any use -------
@@ -453,7 +457,7 @@ def check_written(directory: Path, written: dict[str, str], where: str) -> list[
     for name, sha256 in sorted(written.items()):
         path = directory / name
         if not path.exists():
-            kind, episode = name.split(".")[0].split("_")
+            kind, episode = layout.parse_checkpoint_file(name)
             if kind == "checkpoint":
                 raise artifacts.CorruptFileError(
                     f"{path}: recorded in {where} but missing; its evaluation and the "
@@ -512,7 +516,7 @@ def finish(
         episodes=len(rows),
         wall_s=timing[-1][1],
     )
-    shutil.rmtree(directory / "snapshot", ignore_errors=True)
+    shutil.rmtree(directory / layout.SNAPSHOT, ignore_errors=True)
 
 
 # -- snapshots (resume) -----------------------------------------------------------------------
@@ -599,7 +603,7 @@ def save_snapshot(
 def snapshot_dir(directory: Path) -> Path:
     """``<run>/snapshot``, refused when it is a symlink: snapshots are written, read and
     removed there, and none of that may reach a directory outside the run."""
-    snap = Path(directory) / "snapshot"
+    snap = Path(directory) / layout.SNAPSHOT
     if snap.is_symlink():
         raise artifacts.CorruptFileError(f"{snap}: a symlink, not the run's snapshot directory")
     return snap

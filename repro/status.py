@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from repro import layout
 from repro.artifacts import MANIFEST, CorruptFileError, read_manifest
 
 RATE_WINDOW = 100
@@ -126,10 +127,10 @@ def grid_status(grid: Path) -> list[MethodStatus]:
 
 
 def grids(data: Path) -> list[Path]:
-    """Every directory under ``data`` (itself first) that holds a ``runs/`` of training runs
-    (the conditions sweep's ``runs/`` holds evaluations only: no config.json)."""
-    found = sorted({p.parent for p in Path(data).rglob("runs") if p.is_dir()})
-    return [g for g in found if any(g.joinpath("runs").glob("*/seed*/config.json"))]
+    """Every grid under ``data`` (``layout.grids``) with a started run, by path (``data``
+    itself first)."""
+    found = sorted(g.path for g in layout.grids(data))
+    return [g for g in found if any(g.joinpath(layout.RUNS).glob(f"*/seed*/{layout.CONFIG}"))]
 
 
 def _hours(s: float) -> str:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from repro import artifacts, lifecycle, runs
+from repro import artifacts, layout, lifecycle, runs
 from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.agents.update import BACKENDS
@@ -262,9 +262,9 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     agent.end_episode(k)
     results = None
     if run.episode in config.checkpoints:
-        name = f"checkpoint_{run.episode}.pt"
-        run.written[name] = runs.save_checkpoint(
-            run.dir / name, agent.online, k, config, run.seed, run.episode
+        path = layout.checkpoint_path(run.dir, run.episode)
+        run.written[path.name] = runs.save_checkpoint(
+            path, agent.online, k, config, run.seed, run.episode
         )
         try:
             results, paths = evaluate_model(agent.online.copy_models([k]), config, cases)

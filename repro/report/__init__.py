@@ -15,6 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from repro import layout
 from repro.artifacts import atomic_write_text
 from repro.report import (
     conditions,
@@ -48,35 +49,11 @@ from repro.report.tables import (
 __all__ = ["Dataset", "load", "make_all", "stats"]
 
 
-NOT_REGIMES = ("runs", "conditions", "supplementary", "screen", robotis.DIR)
-
 # In each output directory, the files the last ``make_all`` wrote there (relative paths, one
 # a line). An output listed there that a call does not write again is stale (its data left)
 # and is removed; nothing make_all did not write is ever touched (``figures/gifs/``, a
 # user's own files).
 RECORD = ".generated"
-
-
-def regime_dirs(data_dir) -> list[Path]:
-    """``<data>/<regime>/`` directories holding a grid of their own (``runs/``)."""
-    root = Path(data_dir)
-    if not root.is_dir():
-        return []
-    return sorted(d for d in root.iterdir() if d.name not in NOT_REGIMES and (d / "runs").is_dir())
-
-
-def reference_condition(data_dir) -> str:
-    """The conditions-sweep condition that is this grid's own task (for its reference rows):
-    ``ideal`` for the default grid, the regime's name (``ros_gazebo``, ``ros_gazebo_stage2``,
-    ...) for a regime directory."""
-    name = Path(data_dir).name
-    return name if name.startswith(("ideal_", "ros_gazebo")) else "ideal"
-
-
-def reference_data_dir(data_dir) -> Path:
-    """Where the conditions sweep of ``data_dir`` lives: a regime's is its parent's."""
-    d = Path(data_dir)
-    return d.parent if reference_condition(d) != "ideal" else d
 
 
 def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
@@ -100,7 +77,8 @@ def make_all(data_dir, figures_dir, tables_dir) -> list[str]:
             _remove_abandoned_staging(final)
             prefix = f".{final.name}.tmp-{os.getpid()}-"
             staged.append(Path(tempfile.mkdtemp(dir=final.parent, prefix=prefix)))
-        warnings = _make_all(data_dir, staged[0], staged[1])
+        top = layout.grid_at(data_dir)
+        warnings = _make_all(top, layout.grids(data_dir), staged[0], staged[1])
         written = set()
         for tmp, final in zip(staged, finals, strict=True):
             for f in sorted(p for p in tmp.rglob("*") if p.is_file()):
@@ -164,11 +142,15 @@ def _remove_stale(final: Path, written: set[Path]) -> None:
     atomic_write_text(record, "".join(f"{name}\n" for name in mine))
 
 
-def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) -> list[str]:
-    """One grid's outputs, then its regimes' (``collected`` gathers each grid's claims for
-    the short answer, which the top-level call writes)."""
+def _make_all(
+    grid: layout.Grid, grids: list, figures_dir, tables_dir, collected: list | None = None
+) -> list[str]:
+    """One grid's outputs, then its regimes' and its supplementary grids' (``grids``: every
+    grid of the data directory; ``collected`` gathers each grid's claims for the short answer,
+    which the top-level call writes)."""
     top = collected is None
     collected = [] if top else collected
+    data_dir = grid.path
     ds = load(data_dir)
     warnings = list(ds.warnings)
     for w in warnings:
@@ -177,10 +159,10 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     table = table_iv(ds, per_seed)
     tables_dir = Path(tables_dir)
     atomic_write_text(tables_dir / "table_iv.csv", table_iv_csv(table))
-    name = reference_condition(data_dir)
-    references = conditions.reference_rows(reference_data_dir(data_dir), name)
+    name, root = grid.condition, grid.conditions_root
+    references = conditions.reference_rows(root, name)
     # The skipping runs evaluated with skip 1 (the sweep's without_skipping family).
-    no_skip_cases = conditions.without_skipping_cases(data_dir)
+    no_skip_cases = conditions.without_skipping_cases(grid)
     no_skip_seeds = conditions.without_skipping_per_seed(no_skip_cases)
     atomic_write_text(
         tables_dir / "table_iv.md",
@@ -198,8 +180,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
     rule_cases = {
         rule: cases
         for rule in regimes.TESTED_RULES
-        if (cases := conditions.reference_cases(reference_data_dir(data_dir), name, rule))
-        is not None
+        if (cases := conditions.reference_cases(root, name, rule)) is not None
     }
     collected.append(
         regimes.Regime(name, ds, per_seed, claims, references, rule_cases, no_skip_cases)
@@ -222,7 +203,7 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         atomic_write_text(
             tables_dir / "training_outcomes.md", training.outcomes_markdown(ds, outcomes)
         )
-    warnings += rule_goals.write(ds, reference_data_dir(data_dir), name, tables_dir)
+    warnings += rule_goals.write(ds, root, name, tables_dir)
     if sweep.has_sweep(data_dir):
         at = sweep.sweep_checkpoint(data_dir)
         sweep_seeds, sweep_warnings = sweep.sweep_per_seed(ds, at)
@@ -258,11 +239,11 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         )
     # Other training regimes (`make reproduce PROFILE=... STAGE=...`: data/<regime>/runs/):
     # their own Table IV, claims and figures, in figures/<regime>/ and paper_tables/<regime>/.
-    for sub in regime_dirs(data_dir):
-        sub_warnings = _make_all(
-            sub, Path(figures_dir) / sub.name, tables_dir / sub.name, collected
-        )
-        warnings += [f"{sub.name}: {w}" for w in sub_warnings]
+    regimes_here = [g for g in grids if g.kind == layout.REGIME] if grid.kind == layout.MAIN else []
+    for sub in regimes_here:
+        name = sub.path.name
+        sub_warnings = _make_all(sub, grids, Path(figures_dir) / name, tables_dir / name, collected)
+        warnings += [f"{name}: {w}" for w in sub_warnings]
     if top:
         atomic_write_text(tables_dir / "short_answer.md", regimes.short_answer_markdown(collected))
         atomic_write_text(tables_dir / "headline.md", regimes.headline_markdown(collected))
@@ -276,9 +257,9 @@ def _make_all(data_dir, figures_dir, tables_dir, collected: list | None = None) 
         )
     # Supplementary re-runs with dense checkpoints (`make checkpoint-curve`): their own
     # Table IV and figures, one row per checkpoint.
-    for sub in sorted((Path(data_dir) / "supplementary").glob("*_checkpoints")):
-        if sub.is_dir():
-            out = Path("supplementary") / sub.name
-            sub_warnings = _make_all(sub, Path(figures_dir) / out, tables_dir / out, [])
+    for sub in grids:
+        if sub.kind == layout.CHECKPOINT_CURVE and sub.owner == data_dir:
+            out = sub.path.relative_to(data_dir)
+            sub_warnings = _make_all(sub, grids, Path(figures_dir) / out, tables_dir / out, [])
             warnings += [f"{out}: {w}" for w in sub_warnings]
     return warnings

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from repro import layout
 from repro.artifacts import CorruptFileError
 from repro.report import stats
 from repro.report.data import read_csv_checked
@@ -51,11 +52,11 @@ def reference_rows(data_dir: str | Path, condition: str) -> pd.DataFrame:
 
 
 def has_conditions(data_dir: str | Path) -> bool:
-    return (Path(data_dir) / "conditions" / "conditions.json").exists()
+    return layout.conditions_list_path(data_dir).exists()
 
 
 def condition_list(data_dir: str | Path) -> list[dict]:
-    path = Path(data_dir) / "conditions" / "conditions.json"
+    path = layout.conditions_list_path(data_dir)
     try:
         found = json.loads(path.read_text())
     except (OSError, ValueError, RecursionError) as e:
@@ -71,13 +72,13 @@ def condition_list(data_dir: str | Path) -> list[dict]:
 def method_key(source: str, method: str) -> str:
     """The table's method name: the default grid's and the baselines' as they are, runs of
     another training regime as ``<source>/<method>``."""
-    return method if source in ("runs", "baselines") else f"{source}/{method}"
+    return method if source in (layout.MAIN_SOURCE, layout.BASELINES) else f"{source}/{method}"
 
 
 def split_key(method: str) -> tuple[str, str]:
     """``method_key``'s inverse: (source, bare method name)."""
     source, _, bare = method.rpartition("/")
-    return source or ("baselines" if bare in BASELINES else "runs"), bare
+    return source or (layout.BASELINES if bare in BASELINES else layout.MAIN_SOURCE), bare
 
 
 def label(method: str) -> str:
@@ -102,12 +103,12 @@ PER_SEED_COLUMNS = [
 def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
     """One row per (condition, method, seed, checkpoint) evaluation file (of the condition
     ``only``, when given)."""
-    root = Path(data_dir) / "conditions"
     rows = []
     for cond in condition_list(data_dir):
         if only is not None and cond["name"] != only:
             continue
-        for f in sorted((root / cond["name"]).glob("*/*/seed*/eval_*.csv")):
+        root = layout.condition_dir(data_dir, cond["name"])
+        for f in sorted(root.glob("*/*/seed*/eval_*.csv")):
             _check_against_spec(f)
             ev = read_csv_checked(f, EVAL_COLUMNS)
             seed_dir, method_dir, source_dir = f.parent, f.parent.parent, f.parent.parent.parent
@@ -118,8 +119,8 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
                 {
                     "condition": cond["name"],
                     "method": method_key(source_dir.name, method_dir.name),
-                    "seed": int(seed_dir.name[4:]),
-                    "checkpoint": int(f.stem.split("_")[1]),
+                    "seed": layout.parse_seed_dir(seed_dir.name),
+                    "checkpoint": layout.parse_checkpoint_file(f.name)[1],
                     "success_rate": ok.mean(),
                     "time_to_goal_s": float(times.mean()) if times.size else math.nan,
                     "collision_rate": collided.mean(),
@@ -288,9 +289,10 @@ def condition_label(name: str) -> str:
         return f"paper's loop, C = {m.group(1)} s, no jitter"
     if (m := re.fullmatch(r"ros_gazebo_without_(\w+)", name)) and m.group(1) in _ELEMENT_WORDS:
         return f"paper's loop except {_ELEMENT_WORDS[m.group(1)]}"
-    if m := re.fullmatch(r"(ideal|ros_gazebo)_stage(\d)", name):
-        cylinders = "static" if m.group(2) == "2" else "moving"
-        return f"{loops[m.group(1)]}, stage {m.group(2)} ({cylinders} cylinders)"
+    if (regime := layout.parse_regime(name)) and regime[1] != 1:
+        profile, stage = regime
+        cylinders = "static" if stage == 2 else "moving"
+        return f"{loops[profile]}, stage {stage} ({cylinders} cylinders)"
     return name
 
 
@@ -347,7 +349,7 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
         ax.set_xlim(-0.03, 1.03)
         ax.axvline(WEAK_RULE, color="0.6", lw=0.8, ls="--", zorder=0)
         ax.set_xlabel("evaluation success rate", fontsize=8)
-        name = "ideal" if source == "runs" else source
+        name = layout.regime_name() if source == layout.MAIN_SOURCE else source
         ax.set_title(f"trained in the {regime_title(name)}", fontsize=9)
     axes[0][0].set_ylim(len(conds) - 0.5, -0.5)  # the first condition on top
     fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncol=3, fontsize=8)
@@ -362,29 +364,26 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
     return fig
 
 
-def _source_of(data_dir: str | Path) -> tuple[Path, str]:
-    """(the data directory the sweep lives in, the sweep's source name of ``data_dir``'s
-    grid): ``runs`` for the default grid, the regime's directory name for a regime."""
-    from repro.report import reference_data_dir
-
-    root = reference_data_dir(data_dir)
-    return root, ("runs" if Path(root) == Path(data_dir) else Path(data_dir).name)
-
-
-def without_skipping_cases(data_dir: str | Path) -> dict[str, dict[tuple[int, int], pd.DataFrame]]:
-    """The ``without_skipping`` family of ``data_dir``'s grid (``repro.conditions``): each
-    skipping run at each checkpoint evaluated with skip 1, as {claims.without_skipping_key
-    (method): {(seed, checkpoint): case rows}}; empty when not computed."""
+def without_skipping_cases(
+    grid: layout.Grid | str | Path,
+) -> dict[str, dict[tuple[int, int], pd.DataFrame]]:
+    """The ``without_skipping`` family of the grid (a path: ``layout.grid_at``'s) from the
+    sweep (``repro.conditions``): each skipping run at each checkpoint evaluated with skip 1,
+    as {claims.without_skipping_key (method): {(seed, checkpoint): case rows}}; empty when not
+    computed."""
     from repro.conditions import WITHOUT_SKIPPING
     from repro.report.claims import without_skipping_key
 
-    root, source = _source_of(data_dir)
+    if not isinstance(grid, layout.Grid):
+        grid = layout.grid_at(grid)
+    root, source = grid.conditions_root, grid.source
     found: dict = {}
-    base = Path(root) / "conditions" / WITHOUT_SKIPPING.name / source
+    base = layout.conditions_source_dir(root, WITHOUT_SKIPPING.name, source)
     for f in sorted(base.glob("*/seed*/eval_*.csv")):
         _check_against_spec(f)
         key = without_skipping_key(f.parent.parent.name)
-        seed, ckpt = int(f.parent.name[4:]), int(f.stem.split("_")[1])
+        seed = layout.parse_seed_dir(f.parent.name)
+        ckpt = layout.parse_checkpoint_file(f.name)[1]
         found.setdefault(key, {})[(seed, ckpt)] = read_csv_checked(f, EVAL_COLUMNS)
     return found
 
@@ -413,7 +412,7 @@ def without_skipping_per_seed(cases: dict) -> pd.DataFrame:
 
 def reference_cases(data_dir: str | Path, condition: str, method: str) -> pd.DataFrame | None:
     """The case rows of the reference rule ``method`` under ``condition`` (None: not swept)."""
-    f = Path(data_dir) / "conditions" / condition / "baselines" / method / "seed0" / "eval_0.csv"
+    f = layout.conditions_eval_path(data_dir, condition, layout.BASELINES, method, 0, 0)
     if not f.exists():
         return None
     _check_against_spec(f)

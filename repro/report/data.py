@@ -8,18 +8,14 @@ atomically) and named in a warning, as are expected runs that are missing.
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
+from repro import layout
 from repro.artifacts import MANIFEST, CorruptFileError, check_place, csv_rows, verify_run
 from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS, PATH_COLUMNS, method_sort_key
-
-_SEED_DIR = re.compile(r"^seed(\d+)$")
-_EVAL_FILE = re.compile(r"^eval_(\d+)\.csv$")
-_PATHS_FILE = re.compile(r"^paths_(\d+)\.csv$")
 
 
 def read_csv_checked(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
@@ -166,22 +162,23 @@ def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run
     config = recorded if isinstance(recorded, dict) else None
     run = Run(method, seed, run_dir, finished, episodes, config=config)
     for f in sorted(run_dir.iterdir()):
-        m = _EVAL_FILE.match(f.name) or _PATHS_FILE.match(f.name)
-        if not m:
+        found = layout.parse_checkpoint_file(f.name)
+        if found is None or found[0] == "checkpoint":
             continue
+        kind, episode = found
         if finished and f.name not in listed:
             warnings.append(f"{run.name}/{f.name}: not listed in its manifest (ignored)")
             continue
-        if own is not None and int(m.group(1)) not in own:
+        if own is not None and episode not in own:
             warnings.append(
                 f"{run.name}/{f.name}: not a checkpoint of the run's config.json "
                 "(left by another config; ignored)"
             )
             continue
-        if _EVAL_FILE.match(f.name):
-            run.evals[int(m.group(1))] = read_csv_checked(f, EVAL_COLUMNS)
+        if kind == "eval":
+            run.evals[episode] = read_csv_checked(f, EVAL_COLUMNS)
         else:
-            run.path_files[int(m.group(1))] = f
+            run.path_files[episode] = f
     if finished and episodes is not None and ep_file.name not in listed:
         warnings.append(f"{run.name}/episodes.csv: not listed in its manifest (used unverified)")
     return run
@@ -190,10 +187,10 @@ def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run
 def load(data_dir: str | Path) -> Dataset:
     """Read every run under ``data_dir/runs``; see the module docstring for the checks."""
     data_dir = Path(data_dir)
-    runs_dir = data_dir / "runs"
+    runs_dir = data_dir / layout.RUNS
     warnings: list[str] = []
     grid: dict = {}
-    grid_file = data_dir / "grid.json"
+    grid_file = data_dir / layout.GRID_SPEC
     if grid_file.exists():
         try:
             grid = json.loads(grid_file.read_text())
@@ -207,11 +204,11 @@ def load(data_dir: str | Path) -> Dataset:
     runs: dict[tuple[str, int], Run] = {}
     for mdir in sorted(p for p in runs_dir.iterdir() if p.is_dir()):
         for sdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
-            m = _SEED_DIR.match(sdir.name)
-            if not m:
+            seed = layout.parse_seed_dir(sdir.name)
+            if seed is None:
                 warnings.append(f"runs/{mdir.name}/{sdir.name}: not a seed<k> directory, ignored")
                 continue
-            run = _load_run(mdir.name, int(m.group(1)), sdir, warnings)
+            run = _load_run(mdir.name, seed, sdir, warnings)
             runs[(run.method, run.seed)] = run
     if not runs and not grid:
         raise FileNotFoundError(f"{runs_dir}: no runs found")

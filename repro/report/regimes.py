@@ -12,12 +12,12 @@ in the regime's own task, with a test of each paper method's success against eac
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
+from repro import layout
 from repro.report import robotis, stats
 from repro.report.conditions import pct
 from repro.report.data import Dataset
@@ -53,12 +53,12 @@ def regime_title(name: str) -> str:
     """A column header: what the regime's task is."""
     if name == robotis.DIR:
         return "paper's loop, stage 1, ROBOTIS learner (screen)"
-    m = re.fullmatch(r"(ideal|ros_gazebo)(?:_stage(\d))?", name)
-    if not m:
+    regime = layout.parse_regime(name)
+    if regime is None:
         return name
-    loop = "ideal task" if m.group(1) == "ideal" else "paper's loop"
-    stage = m.group(2) or "1"
-    return f"{loop}, stage {stage}" + (" (obstacles)" if stage != "1" else "")
+    profile, stage = regime
+    loop = "ideal task" if profile == "ideal" else "paper's loop"
+    return f"{loop}, stage {stage}" + (" (obstacles)" if stage != 1 else "")
 
 
 def _num(x: float) -> str:

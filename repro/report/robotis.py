@@ -28,11 +28,12 @@ from pathlib import Path
 
 import pandas as pd
 
+from repro import layout
 from repro.report.data import load
 from repro.report.tables import PAPER_TABLE_IV, fmt_value, per_seed_eval
 from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
-DIR = "robotis_screen"
+DIR = layout.ROBOTIS_SCREEN
 SEED_LIST = tuple(range(200, 203))
 SEEDS = f"{SEED_LIST[0]}-{SEED_LIST[-1]}"
 N_SEEDS = len(SEED_LIST)
@@ -41,8 +42,7 @@ P1_BAND = (0.20, 0.55)
 P2_EPISODES = 500
 
 
-def screen_dir(data_dir: str | Path) -> Path:
-    return Path(data_dir) / DIR
+screen_dir = layout.robotis_screen_dir
 
 
 def has_robotis_screen(data_dir: str | Path) -> bool:
@@ -50,7 +50,7 @@ def has_robotis_screen(data_dir: str | Path) -> bool:
 
 
 def reference_rule_path(data_dir: str | Path, policy: str, skip: int) -> Path:
-    return screen_dir(data_dir) / "baselines" / f"{policy}_skip{skip}.csv"
+    return screen_dir(data_dir) / layout.BASELINES / f"{policy}_skip{skip}.csv"
 
 
 def summary(data_dir: str | Path) -> tuple[pd.DataFrame, dict[str, float]]:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from repro import layout
 from repro.report import conditions, training
 from repro.report.claims import EPSILON_FLOOR_EPISODE
 from repro.report.data import load
@@ -43,8 +44,7 @@ SUMMARY_COLUMNS = [
 ]
 
 
-def screen_dir(data_dir: str | Path, stage: int) -> Path:
-    return Path(data_dir) / "screen" / f"ros_gazebo_stage{stage}"
+screen_dir = layout.screen_dir
 
 
 def has_screen(data_dir: str | Path) -> bool:
@@ -60,9 +60,8 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
     if conditions.has_conditions(data_dir):
         seeds = conditions.per_seed(data_dir)
         for s in STAGES:
-            sel = seeds[
-                (seeds["condition"] == f"ros_gazebo_stage{s}") & (seeds["method"] == "heading_rule")
-            ]
+            condition = layout.regime_name("ros_gazebo", s)
+            sel = seeds[(seeds["condition"] == condition) & (seeds["method"] == "heading_rule")]
             rule[s] = float(sel["success_rate"].mean()) if len(sel) else math.nan
     rows = []
     for s in STAGES:

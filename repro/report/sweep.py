@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from repro import layout
 from repro.artifacts import CorruptFileError, read_manifest
 from repro.report import stats
 from repro.report.data import Dataset, load
@@ -36,7 +37,7 @@ from repro.report.tables import (
 )
 from repro.schema import CONTROL_TIMESTEP
 
-SWEEP_SUBDIR = Path("supplementary") / "skip_sweep"
+SWEEP_SUBDIR = layout.SKIP_SWEEP
 CHECKPOINT = 500  # where sweep runs that do not say (no grid.json) are compared
 GRU_METHODS = ("dqn_gru", "dqn_gru_skip")  # history 4, GRU; they differ only in the skip
 COLUMNS = [
