@@ -235,7 +235,8 @@ class AgentConfig:
     def __post_init__(self):
         _check_types(self)
         _check(
-            self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}"
+            self.network in schema.NETWORKS,
+            f"network must be one of {list(schema.NETWORKS)}, got {self.network!r}",
         )
         for name in (
             "history",

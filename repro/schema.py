@@ -52,6 +52,9 @@ FIRST_GOAL = (0.6, 0.0)
 """The first goal of the ROBOTIS respawn sequence (m)."""
 
 # -- the methods ------------------------------------------------------------------------------
+NETWORKS = ("mlp", "gru")
+"""The network kinds a method may name (``AgentConfig.network``); each is implemented once,
+in ``repro.agents.networks.ARCHITECTURES`` (tested to hold exactly these)."""
 PAPER_METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
 """The paper's three methods, in the order its tables list them (``make reproduce``)."""
 ABLATION_METHODS = ("dqn_nodrop", "dqn_stack", "dqn_skip")

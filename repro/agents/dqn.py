@@ -83,18 +83,18 @@ class DQNAgent:
         # committed runs), "fused" / "auto" (one compiled function) or "flat" (opt-in: the
         # fused step over one flat buffer; repro.agents.update).
         # The ROBOTIS learner's step exists only on autograd ("auto" picks it).
+        learner = ""  # what the manifests' update path adds
         if config.robotis_update:
             if update_backend in ("fused", "flat"):
                 raise ConfigError(
                     "the ROBOTIS learner options run on the autograd update only; "
                     "use --update autograd or auto"
                 )
-            update_backend = "autograd"
+            update_backend, learner = "autograd", "; ROBOTIS learner (repro.agents.robotis)"
         self.update = DQNUpdate(
             self.online, self.target, self.optimizer, config.gamma, update_backend
         )
-        if config.robotis_update:
-            self.update.info += "; ROBOTIS learner (repro.agents.robotis)"
+        self.update.info += learner
         self.replays = [
             ReplayMemory(config.replay_capacity, obs_dim, config.history) for _ in range(s)
         ]
@@ -208,7 +208,7 @@ class DQNAgent:
         """Per-seed dropout masks from each seed's own generator; a seed that does not train
         this step draws nothing, so its stream does not depend on its batch."""
         p = self.config.dropout
-        if self.config.network != "mlp" or p == 0.0:
+        if not self.online.architecture.dropout or p == 0.0:
             return None
         shape = (batch, self.config.hidden)
         keep = torch.stack(

@@ -47,7 +47,7 @@ import shutil
 import numpy as np
 import torch
 
-from repro.agents.networks import StackedQNetwork
+from repro.agents.networks import StackedQNetwork, architecture, bmm_affine
 from repro.agents.optim import StackedRMSprop
 
 # auto: fused where it compiles, else autograd (the path of the committed grids). flat: opt-in
@@ -131,9 +131,12 @@ def default_compile_options(device_type: str = "cpu") -> dict:
 
 
 def _step_function(backend: str, network: str):
+    """The fused (or flat) step of the network kind (``networks.architecture``: an unknown
+    kind is an error here, never another kind's step)."""
+    arch = architecture(network)
     if backend == "flat":
-        return _flat_step
-    return _fused_step_mlp if network == "mlp" else _fused_step_gru
+        return _flat_step_of(arch.forward, arch.backward)
+    return _fused_step_of(arch.forward, arch.backward)
 
 
 def _compiled_step(network: str, device_type: str, options: dict | None = None, backend="fused"):
@@ -159,105 +162,7 @@ def _clone_function(fn):
     )
 
 
-# -- the fused step: forward, closed-form backward, RMSprop ---------------------------------
-def _bt(x: torch.Tensor) -> torch.Tensor:
-    return x.transpose(1, 2)
-
-
-def _relu_back(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    return torch.where(out > 0, grad, 0.0)  # autograd's threshold_backward
-
-
-def _affine(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    # Not baddbmm: it first copies the broadcast bias into its output (a slow strided copy);
-    # compiled, the bias add fuses into the elementwise consumer (relu, GRU gates).
-    return torch.bmm(x, w) + b
-
-
-def _mlp_forward(p: dict, windows: torch.Tensor, masks: torch.Tensor | None):
-    """StackedQNetwork's MLP forward (bias added after the product), and what backward needs:
-    the window's observations concatenated (history 1: the observation itself)."""
-    s, b, hist, d = windows.shape
-    x0 = windows.reshape(s, b, hist * d)
-    h1 = torch.relu(_affine(x0, p["w1"], p["b1"]))
-    h2 = torch.relu(_affine(h1, p["w2"], p["b2"]))
-    h2d = h2 * masks if masks is not None else h2
-    return _affine(h2d, p["w3"], p["b3"]), (x0, h1, h2, h2d)
-
-
-def _mlp_backward(p: dict, saved, dq: torch.Tensor, masks: torch.Tensor | None) -> dict:
-    x0, h1, h2, h2d = saved
-    g = {"w3": torch.bmm(_bt(h2d), dq), "b3": dq.sum(1, keepdim=True)}
-    d = torch.bmm(dq, _bt(p["w3"]))
-    if masks is not None:
-        d = d * masks
-    d = _relu_back(d, h2)
-    g["w2"], g["b2"] = torch.bmm(_bt(h1), d), d.sum(1, keepdim=True)
-    d = _relu_back(torch.bmm(d, _bt(p["w2"])), h1)
-    g["w1"], g["b1"] = torch.bmm(_bt(x0), d), d.sum(1, keepdim=True)
-    return g
-
-
-def _gru_forward(p: dict, windows: torch.Tensor):
-    """StackedQNetwork's GRU forward (bias added after the product), and what backward needs."""
-    s, b, hist, d = windows.shape
-    h = p["w_hh"].shape[1]
-    xin = windows.reshape(s, b * hist, d)
-    x = torch.relu(_affine(xin, p["w_in"], p["b_in"]))
-    gates_x = _affine(x, p["w_ih"], p["b_ih"]).reshape(s, b, hist, 3 * h)
-    state = None
-    steps = []
-    for gx in gates_x.unbind(dim=2):
-        if state is None:
-            gh = p["b_hh"].expand(s, b, 3 * h)
-            state = windows.new_zeros(s, b, h)
-        else:
-            gh = _affine(state, p["w_hh"], p["b_hh"])
-        xr, xz, xn = gx.chunk(3, dim=-1)
-        hr, hz, hn = gh.chunk(3, dim=-1)
-        r = torch.sigmoid(xr + hr)
-        z = torch.sigmoid(xz + hz)
-        n = torch.tanh(xn + r * hn)
-        steps.append((state, r, z, n, hn))
-        state = n + z * (state - n)
-    y1 = torch.relu(_affine(state, p["w1"], p["b1"]))
-    return _affine(y1, p["w2"], p["b2"]), (xin, x, steps, state, y1)
-
-
-def _gru_backward(p: dict, saved, dq: torch.Tensor) -> dict:
-    """Closed-form gradients of the GRU network (backpropagation through the H steps)."""
-    xin, x, steps, last, y1 = saved
-    s, b, _ = dq.shape
-    hist = len(steps)
-    g = {"w2": torch.bmm(_bt(y1), dq), "b2": dq.sum(1, keepdim=True)}
-    d = _relu_back(torch.bmm(dq, _bt(p["w2"])), y1)
-    g["w1"], g["b1"] = torch.bmm(_bt(last), d), d.sum(1, keepdim=True)
-    dh = torch.bmm(d, _bt(p["w1"]))
-    d_gx: list = [None] * hist
-    d_gh, prevs = [], []
-    for t in range(hist - 1, -1, -1):
-        prev, r, z, n, hn = steps[t]
-        # state' = n + z (prev - n)
-        dan = dh * (1.0 - z) * (1.0 - n * n)  # through n = tanh(xn + r hn)
-        dar = dan * hn * r * (1.0 - r)  # through r = sigmoid(xr + hr)
-        daz = dh * (prev - n) * z * (1.0 - z)  # through z = sigmoid(xz + hz)
-        d_gx[t] = torch.cat([dar, daz, dan], dim=-1)
-        gh_t = torch.cat([dar, daz, dan * r], dim=-1)
-        d_gh.append(gh_t)
-        if t > 0:  # gh = prev @ w_hh + b_hh (at t = 0 the zero state leaves only the bias)
-            prevs.append(prev)
-            dh = dh * z + torch.bmm(gh_t, _bt(p["w_hh"]))
-    d_gh_all = torch.cat(d_gh, dim=1)  # steps H-1 .. 0, B rows each
-    g["b_hh"] = d_gh_all.sum(1, keepdim=True)
-    if prevs:  # one product for the H-1 recurrent steps (the first B * (H-1) rows)
-        g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), d_gh_all[:, : b * len(prevs)])
-    dgx = torch.stack(d_gx, dim=2).reshape(s, b * hist, -1)
-    g["w_ih"], g["b_ih"] = torch.bmm(_bt(x), dgx), dgx.sum(1, keepdim=True)
-    dx = _relu_back(torch.bmm(dgx, _bt(p["w_ih"])), x)
-    g["w_in"], g["b_in"] = torch.bmm(_bt(xin), dx), dx.sum(1, keepdim=True)
-    return g
-
-
+# -- the fused step: both forwards, the loss, the closed-form backward, RMSprop ---------------
 def _loss_and_dq(q, next_q, action, reward, terminal, active, gamma):
     """Per-seed MSE (S,) and its gradient w.r.t. Q (S, B, A) for the sum over active seeds."""
     y = td_targets(reward, terminal, next_q.max(dim=2).values, gamma)
@@ -270,20 +175,15 @@ def _loss_and_dq(q, next_q, action, reward, terminal, active, gamma):
     return per_seed, dq
 
 
-def _grads_mlp(names, params, tparams, obs, action, reward, terminal, next_obs, active, masks, gm):
+def _grads(forward, backward, names, params, tparams, obs, action, reward, terminal, next_obs,
+           active, masks, gamma):  # fmt: skip
+    """Per-seed losses and the online parameters' gradients: the target's forward, the
+    online's (with the dropout masks), the loss and the architecture's closed-form backward."""
     p, t = dict(zip(names, params, strict=True)), dict(zip(names, tparams, strict=True))
-    next_q, _ = _mlp_forward(t, next_obs, None)
-    q, saved = _mlp_forward(p, obs, masks)
-    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gm)
-    return per_seed, _mlp_backward(p, saved, dq, masks)
-
-
-def _grads_gru(names, params, tparams, obs, action, reward, terminal, next_obs, active, gm):
-    p, t = dict(zip(names, params, strict=True)), dict(zip(names, tparams, strict=True))
-    next_q, _ = _gru_forward(t, next_obs)
-    q, saved = _gru_forward(p, obs)
-    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gm)
-    return per_seed, _gru_backward(p, saved, dq)
+    next_q, _ = forward(t, next_obs, None, bmm_affine)
+    q, saved = forward(p, obs, masks, bmm_affine)
+    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gamma)
+    return per_seed, backward(p, saved, dq, masks)
 
 
 def _rmsprop(names, params, square_avg, grads: dict, step, lr, rho, eps) -> None:
@@ -299,22 +199,18 @@ def _rmsprop(names, params, square_avg, grads: dict, step, lr, rho, eps) -> None
         p.copy_(torch.where(m, p_new, p))
 
 
-def _fused_step_mlp(names, params, sq, tparams, obs, action, reward, terminal, next_obs, active,
-                    masks, gamma, lr, rho, eps):  # fmt: skip
-    per_seed, grads = _grads_mlp(
-        names, params, tparams, obs, action, reward, terminal, next_obs, active, masks, gamma
-    )
-    _rmsprop(names, params, sq, grads, active & torch.isfinite(per_seed), lr, rho, eps)
-    return per_seed
+def _fused_step_of(forward, backward):
+    """The fused step of one architecture: ``_grads``, then RMSprop where the seed is active
+    and its loss finite (one function, so that it compiles as one graph)."""
 
+    def fused_step(names, params, sq, tparams, obs, action, reward, terminal, next_obs, active,
+                   masks, gamma, lr, rho, eps):  # fmt: skip
+        per_seed, grads = _grads(forward, backward, names, params, tparams, obs, action, reward,
+                                 terminal, next_obs, active, masks, gamma)  # fmt: skip
+        _rmsprop(names, params, sq, grads, active & torch.isfinite(per_seed), lr, rho, eps)
+        return per_seed
 
-def _fused_step_gru(names, params, sq, tparams, obs, action, reward, terminal, next_obs, active,
-                    masks, gamma, lr, rho, eps):  # fmt: skip
-    per_seed, grads = _grads_gru(
-        names, params, tparams, obs, action, reward, terminal, next_obs, active, gamma
-    )
-    _rmsprop(names, params, sq, grads, active & torch.isfinite(per_seed), lr, rho, eps)
-    return per_seed
+    return fused_step
 
 
 # -- the flat step: one buffer, one forward for both networks, one RMSprop loop ------------
@@ -328,8 +224,8 @@ def _slice_saved(saved, s: int):
     return type(saved)(_slice_saved(x, s) for x in saved)
 
 
-def _flat_grads(network, layout, buf, obs, action, reward, terminal, next_obs, active, masks,
-                gamma, combined=True):  # fmt: skip
+def _flat_grads(forward, backward, layout, buf, obs, action, reward, terminal, next_obs, active,
+                masks, gamma, combined=True):  # fmt: skip
     """Per-seed losses and gradients of the online models in ``buf`` (2, S, P): [0] the online,
     [1] the target parameters, each model's parameters one row of P floats (``layout``:
     name, offset, shape). With ``combined`` both networks' forwards are one pass over 2S
@@ -339,31 +235,38 @@ def _flat_grads(network, layout, buf, obs, action, reward, terminal, next_obs, a
     def views(block, models):
         return {n: block[..., o : o + math.prod(sh)].reshape(models, *sh) for n, o, sh in layout}
 
-    forward = _mlp_forward if network == "mlp" else _gru_forward
     if combined:
         both = views(buf, 2 * s)
         both_masks = None if masks is None else torch.cat([masks, torch.ones_like(masks)])
-        args = (both_masks,) if network == "mlp" else ()
-        q_all, saved = forward(both, torch.cat([obs, next_obs]), *args)
+        q_all, saved = forward(both, torch.cat([obs, next_obs]), both_masks, bmm_affine)
         q, next_q, saved = q_all[:s], q_all[s:], _slice_saved(saved, s)
         p = {n: v[:s] for n, v in both.items()}
     else:
         p, t = views(buf[0], s), views(buf[1], s)
-        next_q, _ = forward(t, next_obs, *((None,) if network == "mlp" else ()))
-        q, saved = forward(p, obs, *((masks,) if network == "mlp" else ()))
+        next_q, _ = forward(t, next_obs, None, bmm_affine)
+        q, saved = forward(p, obs, masks, bmm_affine)
     per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gamma)
-    if network == "mlp":
-        return per_seed, _mlp_backward(p, saved, dq, masks)
-    return per_seed, _gru_backward(p, saved, dq)
+    return per_seed, backward(p, saved, dq, masks)
 
 
-def _flat_step(network, layout, buf, sq, obs, action, reward, terminal, next_obs, active, masks,
-               gamma, lr, rho, eps, combined=True):  # fmt: skip
+def _flat_step_of(forward, backward):
+    """The flat step of one architecture (``_flat_step``), as one function to compile."""
+
+    def flat_step(layout, buf, sq, obs, action, reward, terminal, next_obs, active, masks, gamma,
+                  lr, rho, eps, combined=True):  # fmt: skip
+        return _flat_step(forward, backward, layout, buf, sq, obs, action, reward, terminal,
+                          next_obs, active, masks, gamma, lr, rho, eps, combined)  # fmt: skip
+
+    return flat_step
+
+
+def _flat_step(forward, backward, layout, buf, sq, obs, action, reward, terminal, next_obs,
+               active, masks, gamma, lr, rho, eps, combined=True):  # fmt: skip
     """The flat step: ``_flat_grads``, then RMSprop as one elementwise loop over the online
     half of ``buf`` and ``sq`` (S, P), the squared-gradient averages."""
     s = buf.shape[1]
-    per_seed, grads = _flat_grads(network, layout, buf, obs, action, reward, terminal, next_obs,
-                                  active, masks, gamma, combined)  # fmt: skip
+    per_seed, grads = _flat_grads(forward, backward, layout, buf, obs, action, reward, terminal,
+                                  next_obs, active, masks, gamma, combined)  # fmt: skip
     # A parameter with no gradient (w_hh with H = 1) takes no step, as in torch: its columns
     # are masked out (the mask is a constant of the compiled graph).
     g = torch.cat(
@@ -498,9 +401,9 @@ class DQNUpdate:
         if self.flat is not None:
             flat = self.flat
             with torch.no_grad():
-                per_seed = self._step(self.online.network, flat.layout, flat.buf, flat.sq, obs_t,
-                                      action_t, reward_t, terminal_t, next_t, active_t, masks,
-                                      *hyper, self.combined)  # fmt: skip
+                per_seed = self._step(flat.layout, flat.buf, flat.sq, obs_t, action_t, reward_t,
+                                      terminal_t, next_t, active_t, masks, *hyper,
+                                      self.combined)  # fmt: skip
             return per_seed.cpu().numpy()
         names = tuple(self.online.names)
         params = [p.detach() for p in self.online.parameters()]
@@ -511,33 +414,38 @@ class DQNUpdate:
                                   terminal_t, next_t, active_t, masks, *hyper)  # fmt: skip
         return per_seed.cpu().numpy()
 
-    def _autograd(self, obs, action, reward, terminal, next_obs, active, masks) -> np.ndarray:
-        # DQNAgent.learn's former body, unchanged (the reference numerics).
-        dev = self.device
-        ready = np.asarray(active, dtype=bool)
-        obs_t = _as_tensor(obs, dev, torch.float32)
-        next_t = _as_tensor(next_obs, dev, torch.float32)
+    def _autograd_loss(self, obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks):
+        """The reference loss: per-seed MSE (S,) of the online Q of the taken actions against
+        the TD targets, with the gradient of the active seeds' sum in the parameters' .grad.
+        Seeds share no parameters, so the sum's gradient is each seed's own gradient."""
         with torch.no_grad():
             next_q = self.target(next_t).max(dim=2).values
-            y = td_targets(
-                _as_tensor(reward, dev, torch.float32),
-                _as_tensor(terminal, dev, torch.float32),
-                next_q,
-                self.gamma,
-            )
+            y = td_targets(reward_t, terminal_t, next_q, self.gamma)
         q = self.online(obs_t, masks)
-        q_taken = q.gather(2, _as_tensor(action, dev, torch.int64)[..., None])[..., 0]
+        q_taken = q.gather(2, action_t[..., None])[..., 0]
         per_seed = ((q_taken - y) ** 2).mean(dim=1)  # MSE per seed (S,)
-        active_t = torch.from_numpy(ready).to(dev)
         self.optimizer.zero_grad()
-        # Seeds share no parameters, so the sum's gradient is each seed's own gradient.
         (per_seed * active_t).sum().backward()
+        return per_seed
+
+    def _autograd(self, obs, action, reward, terminal, next_obs, active, masks) -> np.ndarray:
+        # DQNAgent.learn's former body (the reference numerics).
+        dev = self.device
+        ready = np.asarray(active, dtype=bool)
+        per_seed = self._autograd_loss(
+            _as_tensor(obs, dev, torch.float32),
+            _as_tensor(action, dev, torch.int64),
+            _as_tensor(reward, dev, torch.float32),
+            _as_tensor(terminal, dev, torch.float32),
+            _as_tensor(next_obs, dev, torch.float32),
+            torch.from_numpy(ready).to(dev),
+            masks,
+        )
         losses_now = per_seed.detach().cpu().numpy()
         bad = ready & ~np.isfinite(losses_now)
         if bad.any():  # never apply a non-finite update; the caller stops those seeds
             ready = ready & ~bad
-            active_t = torch.from_numpy(ready).to(dev)
-        self.optimizer.step(None if ready.all() else active_t)
+        self.optimizer.step(None if ready.all() else torch.from_numpy(ready).to(dev))
         return losses_now
 
     def gradients(self, obs, action, reward, terminal, next_obs, active, dropout_masks=None):
@@ -548,14 +456,7 @@ class DQNUpdate:
         inputs = self._inputs(obs, action, reward, terminal, next_obs, active, dropout_masks)
         obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks = inputs
         if self.backend == "autograd":
-            with torch.no_grad():
-                next_q = self.target(next_t).max(dim=2).values
-                y = td_targets(reward_t, terminal_t, next_q, self.gamma)
-            q = self.online(obs_t, masks)
-            q_taken = q.gather(2, action_t[..., None])[..., 0]
-            per_seed = ((q_taken - y) ** 2).mean(dim=1)
-            self.optimizer.zero_grad()
-            (per_seed * active_t).sum().backward()
+            per_seed = self._autograd_loss(*inputs)
             grads = {
                 n: p.grad.detach().clone()
                 for n, p in self.online.named_parameters()
@@ -563,17 +464,14 @@ class DQNUpdate:
             }
             self.optimizer.zero_grad()
             return per_seed.detach(), grads
-        if self.flat is not None:
-            with torch.no_grad():
-                return _flat_grads(self.online.network, self.flat.layout, self.flat.buf, obs_t,
-                                   action_t, reward_t, terminal_t, next_t, active_t, masks,
-                                   self.gamma, self.combined)  # fmt: skip
-        names = tuple(self.online.names)
-        params = [p.detach() for p in self.online.parameters()]
-        tparams = [p.detach() for p in self.target.parameters()]
+        arch = self.online.architecture
         with torch.no_grad():
-            if self.online.network == "mlp":
-                args = (obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks)
-                return _grads_mlp(names, params, tparams, *args, self.gamma)
-            args = (obs_t, action_t, reward_t, terminal_t, next_t, active_t)
-            return _grads_gru(names, params, tparams, *args, self.gamma)
+            if self.flat is not None:
+                return _flat_grads(arch.forward, arch.backward, self.flat.layout, self.flat.buf,
+                                   obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks,
+                                   self.gamma, self.combined)  # fmt: skip
+            names = tuple(self.online.names)
+            params = [p.detach() for p in self.online.parameters()]
+            tparams = [p.detach() for p in self.target.parameters()]
+            return _grads(arch.forward, arch.backward, names, params, tparams, obs_t, action_t,
+                          reward_t, terminal_t, next_t, active_t, masks, self.gamma)  # fmt: skip
