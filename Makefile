@@ -6,12 +6,21 @@ VENV       := .venv
 PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
-METHODS       ?= dqn,dqn_gru,dqn_gru_skip
-SEEDS         ?= 5
+# Empty: the CLI's default (python -m repro reproduce --help), so each default is said once:
+# the paper's methods (repro.schema), 5 seeds, training to the last checkpoint, checkpoints
+# 500,1000,3000 and 100 evaluation cases (repro.config.RunConfig), 2 processes.
+METHODS       ?=
+SEEDS         ?=
 EPISODES      ?=
-CHECKPOINTS   ?= 500,1000,3000
-EVAL_EPISODES ?= 100
-JOBS          ?= 2
+CHECKPOINTS   ?=
+EVAL_EPISODES ?=
+JOBS          ?=
+# $(call opt,--flag,$(VAR)): the flag only when VAR is set.
+opt = $(if $(2),$(1) $(2))
+# The schema's method lists, for the targets that name them (evaluated when a recipe runs,
+# after the venv exists).
+PAPER_METHODS    = $(shell $(PY) -c "from repro.schema import PAPER_METHODS as m; print(','.join(m))")
+ABLATION_METHODS = $(shell $(PY) -c "from repro.schema import ABLATION_METHODS as m; print(','.join(m))")
 # The gradient step of every grid target (repro.agents.update): auto = the fused, compiled
 # step where a C++ compiler exists (1.3x the GRU update, 2x the MLP's), else autograd. The
 # path each run used is in its manifest (versions.update); a resume refuses another path.
@@ -47,15 +56,16 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(foreach p,$(REGIME_PROFILES),$(PY) -m repro reproduce --methods $(METHODS) \
-	  --num-seeds $(SEEDS) $(if $(EPISODES),--episodes $(EPISODES)) \
-	  --checkpoints $(CHECKPOINTS) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) \
-	  --data-root $(DATA) --profile $(p) --stage $(STAGE) --update $(UPDATE) &&) true
+	$(foreach p,$(REGIME_PROFILES),$(PY) -m repro reproduce $(call opt,--methods,$(METHODS)) \
+	  $(call opt,--num-seeds,$(SEEDS)) $(call opt,--episodes,$(EPISODES)) \
+	  $(call opt,--checkpoints,$(CHECKPOINTS)) $(call opt,--eval-episodes,$(EVAL_EPISODES)) \
+	  $(call opt,--jobs,$(JOBS)) --data-root $(DATA) --profile $(p) --stage $(STAGE) \
+	  --update $(UPDATE) &&) true
 	$(MAKE) figures
 
 # Ablations (not in the paper): dropout, history without recurrence, skipping without the
 # GRU; the ideal task's grid, into the same data/runs/ (or PROFILE/STAGE's directory).
-ABLATIONS ?= dqn_nodrop,dqn_stack,dqn_skip
+ABLATIONS ?= $(ABLATION_METHODS)
 ablations: $(STAMP)
 	$(MAKE) reproduce METHODS=$(ABLATIONS) PROFILE=$(or $(PROFILE),ideal)
 
@@ -66,9 +76,9 @@ ablations: $(STAMP)
 SCREEN_SEEDS ?= 100-102
 screen: $(STAMP)
 	for s in 2 3; do \
-	  $(PY) -m repro reproduce --methods $(METHODS) --seeds $(SCREEN_SEEDS) --checkpoints 500 \
-	    --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo --stage $$s \
-	    --update $(UPDATE) \
+	  $(PY) -m repro reproduce $(call opt,--methods,$(METHODS)) --seeds $(SCREEN_SEEDS) \
+	    --checkpoints 500 $(call opt,--eval-episodes,$(EVAL_EPISODES)) $(call opt,--jobs,$(JOBS)) \
+	    --profile ros_gazebo --stage $$s --update $(UPDATE) \
 	    --data $(DATA)/screen/ros_gazebo_stage$$s || exit 1; \
 	done
 	$(MAKE) figures
@@ -79,12 +89,13 @@ screen: $(STAMP)
 # fixed before any run (repro/report/robotis.py).
 ROBOTIS_SCREEN_SEEDS ?= 200-202
 robotis-screen: $(STAMP)
-	$(PY) -m repro reproduce --methods $(METHODS) --seeds $(ROBOTIS_SCREEN_SEEDS) \
-	  --checkpoints 500,1000 --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS) --profile ros_gazebo \
-	  --stage 1 --learner robotis --update $(UPDATE) --data $(DATA)/robotis_screen
+	$(PY) -m repro reproduce $(call opt,--methods,$(METHODS)) --seeds $(ROBOTIS_SCREEN_SEEDS) \
+	  --checkpoints 500,1000 $(call opt,--eval-episodes,$(EVAL_EPISODES)) $(call opt,--jobs,$(JOBS)) \
+	  --profile ros_gazebo --stage 1 --learner robotis --update $(UPDATE) \
+	  --data $(DATA)/robotis_screen
 	for rule in heading_rule clearance_rule; do for k in 1 10; do \
 	  $(PY) -m repro evaluate --policy $$rule --skip $$k --profile ros_gazebo \
-	    --learner robotis --episodes $(EVAL_EPISODES) \
+	    --learner robotis $(call opt,--episodes,$(EVAL_EPISODES)) \
 	    --out $(DATA)/robotis_screen/baselines/$${rule}_skip$$k.csv || exit 1; \
 	done; done
 	$(MAKE) figures
@@ -93,7 +104,7 @@ robotis-screen: $(STAMP)
 CHOSEN_STAGE = $$($(PY) -c "import json; print(json.load(open('$(TABLES)/screen.json'))['chosen_stage'])")
 obstacles: $(STAMP)
 	test -f $(TABLES)/screen.json || { echo "no $(TABLES)/screen.json: run make screen" >&2; exit 2; }
-	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip,$(ABLATIONS) PROFILE=ros_gazebo \
+	$(MAKE) reproduce METHODS=$(PAPER_METHODS),$(ABLATIONS) PROFILE=ros_gazebo \
 	  STAGE=$(CHOSEN_STAGE)
 
 # The confirmatory grid on stage 2 of the paper's loop (fixed before any of its runs, see
@@ -101,7 +112,7 @@ obstacles: $(STAMP)
 # episodes, into data/ros_gazebo_stage2. Resumable like reproduce.
 STAGE2_SEEDS ?= 10
 stage2-grid: $(STAMP)
-	$(MAKE) reproduce METHODS=dqn,dqn_gru,dqn_gru_skip PROFILE=ros_gazebo STAGE=2 \
+	$(MAKE) reproduce METHODS=$(PAPER_METHODS) PROFILE=ros_gazebo STAGE=2 \
 	  SEEDS=$(STAGE2_SEEDS) CHECKPOINTS=500,1000,3000
 	$(MAKE) reproduce METHODS=$(ABLATIONS) PROFILE=ros_gazebo STAGE=2 CHECKPOINTS=500,1000,3000
 
@@ -122,7 +133,8 @@ reproduce-all: $(STAMP)
 # Evaluation only: every finished run (at its last checkpoint) and the heading rule under the
 # fixed list of conditions (repro/conditions.py); cached, so a rerun adds only what is missing.
 conditions: $(STAMP)
-	$(PY) -m repro conditions --data $(DATA) --eval-episodes $(EVAL_EPISODES) --jobs $(JOBS)
+	$(PY) -m repro conditions --data $(DATA) $(call opt,--eval-episodes,$(EVAL_EPISODES)) \
+	  $(call opt,--jobs,$(JOBS))
 	$(MAKE) figures
 
 # Supplementary (not in the paper): the GRU-DQN with other skip lengths (configs/), trained
@@ -139,8 +151,9 @@ skip-sweep: $(STAMP)
 	for k in $(SWEEP_SKIPS); do \
 	  test -f configs/action_skip_$$k.json || { echo "no configs/action_skip_$$k.json" >&2; exit 2; }; \
 	  $(PY) -m repro reproduce --methods dqn_gru_skip --config configs/action_skip_$$k.json \
-	    --num-seeds $(SEEDS) --checkpoints $(SWEEP_EPISODES) --eval-episodes $(EVAL_EPISODES) \
-	    --profile ros_gazebo --stage $$stage --jobs $(JOBS) --update $(UPDATE) \
+	    $(call opt,--num-seeds,$(SEEDS)) --checkpoints $(SWEEP_EPISODES) \
+	    $(call opt,--eval-episodes,$(EVAL_EPISODES)) --profile ros_gazebo --stage $$stage \
+	    $(call opt,--jobs,$(JOBS)) --update $(UPDATE) \
 	    --data $(DATA)/ros_gazebo_stage$$stage/supplementary/skip_sweep/skip$$k || exit 1; \
 	done
 	$(MAKE) figures
@@ -152,8 +165,9 @@ CURVE_METHOD ?= dqn
 CURVE_SEEDS  ?= 0-4
 checkpoint-curve: $(STAMP)
 	$(PY) -m repro reproduce --methods $(CURVE_METHOD) --seeds $(CURVE_SEEDS) \
-	  --checkpoints $(shell seq -s, 100 100 3000) --eval-episodes $(EVAL_EPISODES) \
-	  --jobs $(JOBS) --update $(UPDATE) --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
+	  --checkpoints $(shell seq -s, 100 100 3000) $(call opt,--eval-episodes,$(EVAL_EPISODES)) \
+	  $(call opt,--jobs,$(JOBS)) --update $(UPDATE) \
+	  --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
 	$(MAKE) figures
 
 figures: $(STAMP)

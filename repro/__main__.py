@@ -13,7 +13,15 @@ import sys
 from pathlib import Path
 
 from repro import layout
-from repro.config import LEARNERS, METHODS, ConfigError, RunConfig, field_docs, make_run_config
+from repro.config import (
+    LEARNERS,
+    METHODS,
+    SLURM_DEFAULTS,
+    ConfigError,
+    RunConfig,
+    field_docs,
+    make_run_config,
+)
 from repro.schema import ABLATION_METHODS, PAPER_METHODS, REFERENCE_POLICIES
 
 DESCRIPTION = (
@@ -23,6 +31,7 @@ DESCRIPTION = (
 )
 RUN_DEFAULTS = RunConfig()
 DATA = "data"  # the data directory every command reads or writes by default
+JOBS = 2  # parallel processes by default: one per core of the 2-core reference machine
 RUN_DOCS = field_docs(RunConfig)
 
 
@@ -310,7 +319,10 @@ def build_parser() -> argparse.ArgumentParser:
         "501 decisions), under the --config file's",
     )
     p.add_argument(
-        "--episodes", type=case_count, default=100, help="evaluation cases (default 100)"
+        "--episodes",
+        type=case_count,
+        default=RUN_DEFAULTS.eval_episodes,
+        help=f"evaluation cases (default {RUN_DEFAULTS.eval_episodes})",
     )
     p.add_argument(
         "--out",
@@ -331,7 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 0-4 (default)")
     seeds.add_argument("--num-seeds", type=positive_int, help="N means seeds 0..N-1")
-    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
+    p.add_argument(
+        "--jobs", type=positive_int, default=JOBS, help=f"parallel processes (default {JOBS})"
+    )
     where = p.add_mutually_exclusive_group()
     where.add_argument(
         "--data",
@@ -350,8 +364,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="where the runs go: local processes (default), SLURM or submitit's local executor",
     )
     p.add_argument("--partition", help="SLURM partition")
-    p.add_argument("--time", type=positive_int, default=240, help="SLURM time limit, minutes")
-    p.add_argument("--cpus", type=positive_int, default=1, help="SLURM cpus per task")
+    p.add_argument(
+        "--time",
+        type=positive_int,
+        help=f"SLURM time limit, minutes (default {SLURM_DEFAULTS['time']})",
+    )
+    p.add_argument(
+        "--cpus", type=positive_int, help=f"SLURM cpus per task (default {SLURM_DEFAULTS['cpus']})"
+    )
     p.add_argument(
         "--group-size",
         type=positive_int,
@@ -383,8 +403,15 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluated under the fixed list of task conditions (cached; no training)",
     )
     p.add_argument("--data", type=existing_dir, default=DATA, help="data directory")
-    p.add_argument("--eval-episodes", type=case_count, default=100, help="cases per evaluation")
-    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes")
+    p.add_argument(
+        "--eval-episodes",
+        type=case_count,
+        default=RUN_DEFAULTS.eval_episodes,
+        help=f"cases per evaluation (default {RUN_DEFAULTS.eval_episodes})",
+    )
+    p.add_argument(
+        "--jobs", type=positive_int, default=JOBS, help=f"parallel processes (default {JOBS})"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--only",
@@ -418,7 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("smoke", help="the whole pipeline, reduced, into a temp directory")
     p.add_argument("--dir", help="keep the outputs here instead of a temp directory")
-    p.add_argument("--jobs", type=positive_int, default=2, help="parallel processes (default 2)")
+    p.add_argument(
+        "--jobs", type=positive_int, default=JOBS, help=f"parallel processes (default {JOBS})"
+    )
     _add_watch_parsers(sub)
     return parser
 
@@ -612,18 +641,16 @@ def cmd_view(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "update", None):
-        import os
-
-        os.environ["REPRO_UPDATE"] = args.update  # train() and the grid's workers read it
     from repro import lifecycle
 
+    parser = build_parser()
     previous = lifecycle.install()  # SIGINT, SIGTERM, SIGHUP: one line, exit 130, 143, 129
     try:
-        parser = build_parser()
         args = parser.parse_args(argv)
+        if getattr(args, "update", None):
+            import os
+
+            os.environ["REPRO_UPDATE"] = args.update  # train() and the grid's workers read it
         check_environment()
         return COMMANDS[args.command](args)
     except (ConfigError, UsageError) as e:
@@ -710,7 +737,7 @@ def cmd_evaluate(args) -> int:
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
     config, net, meta = load_run_checkpoint(args.run, args.checkpoint, device=device)
-    cases = make_cases(config.task, args.episodes, config.eval_seed)
+    cases = make_cases(args.episodes, config.eval_seed)
     own_skip = config.agent.action_skip
     skip = own_skip if args.eval_skip is None else args.eval_skip
     results, _paths = evaluate_model(net, config, cases, action_skip=skip)
@@ -824,7 +851,7 @@ def _evaluate_reference_policy(args) -> int:
     if args.eval_skip is not None:
         raise UsageError("--eval-skip goes with --run; a reference policy takes --skip K")
     args.skip = 1 if args.skip is None else args.skip
-    cases = make_cases(task, args.episodes, EVAL_SEED)
+    cases = make_cases(args.episodes, EVAL_SEED)
     policy = reference_policy(args.policy, task, args.skip)
     results, _paths = evaluate(policy, task, cases, EVAL_SEED)
     artifacts.atomic_write_csv(Path(args.out), results)
@@ -861,19 +888,23 @@ def cmd_reproduce(args) -> int:
         args.seeds = list(range(args.num_seeds or 5))
     task = configs[0].task  # every method of a grid trains in one task (the options' task)
     data = Path(args.data or layout.regime_dir(args.data_root, task.profile, task.stage))
-    finished = check_grid(configs, args.seeds, data / "runs", force_restart=args.force_restart)
+    finished = check_grid(configs, args.seeds, data / layout.RUNS, force_restart=args.force_restart)
     total = len(configs) * len(args.seeds)
     print(f"{data}: {finished} of {total} runs already finished", flush=True)
     write_spec(data, configs, args.seeds)
     failures = run_grid(
         configs,
         args.seeds,
-        data / "runs",
+        data / layout.RUNS,
         jobs=args.jobs,
         executor=args.executor,
         device=args.device,
         group_size=args.group_size,
-        slurm={"partition": args.partition, "time": args.time, "cpus": args.cpus},
+        slurm={
+            k: v
+            for k, v in (("partition", args.partition), ("time", args.time), ("cpus", args.cpus))
+            if v is not None
+        },
         progress=not args.no_progress,
     )
     if failures:

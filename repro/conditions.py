@@ -253,7 +253,7 @@ def plan(data: Path, only: list[str] | None = None) -> list[Item]:
     (and the family) to those names (e.g. the smoke test)."""
     from repro.artifacts import read_manifest
 
-    policies = [("baselines", m, 0, 0, None) for m in REFERENCE_RULES]
+    policies = [(layout.BASELINES, m, 0, 0, None) for m in REFERENCE_RULES]
     skipping = []
     for source, runs_dir in run_sources(data).items():
         for manifest_path in sorted(runs_dir.glob("*/seed*/manifest.json")):
@@ -289,7 +289,7 @@ def evaluate_item(item: Item, data: str, eval_episodes: int) -> str:
         policy = reference_policy(name, task, skip)
     else:
         policy = load_policy(item.run, item.checkpoint, action_skip=item.action_skip)
-    cases = make_cases(task, eval_episodes, seed)
+    cases = make_cases(eval_episodes, seed)
     starts = make_starts(task, cases, seed) if item.condition.random_start else None
     results, _paths = evaluate(policy, task, cases, seed, starts=starts)
     path = item.path(Path(data))

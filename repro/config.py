@@ -170,6 +170,11 @@ MAX_HIDDEN = 4096
 holds 100 M weights; far wider ones fail to allocate, with a traceback."""
 
 
+SLURM_DEFAULTS = {"time": 240, "cpus": 1}
+"""A SLURM grid's job time limit (minutes) and cpus per task (``repro.grid``; the CLI's
+defaults)."""
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """Algorithm 1 (DQN, optionally with a GRU over a window and action skipping)."""

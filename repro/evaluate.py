@@ -30,8 +30,9 @@ from repro.config import RunConfig, TaskConfig
 from repro.schema import REFERENCE_POLICIES
 
 
-def make_cases(task: TaskConfig, n: int, seed: int) -> np.ndarray:
-    """(n, 2) goals: consecutive draws of the stage's goal sampler from ``seed``."""
+def make_cases(n: int, seed: int) -> np.ndarray:
+    """(n, 2) goals: consecutive draws of the goal sampler from ``seed`` (the same in every
+    task: the ROBOTIS respawn rule does not depend on the stage)."""
     random_state = np.random.RandomState(seed)
     goals, previous = [], schema.FIRST_GOAL
     for _ in range(n):

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from repro import numerics
+from repro import layout, numerics
 
 PINS = Path("tests") / "fingerprints.json"
 PINS_FORMAT = 1
@@ -180,9 +180,9 @@ def run_entry(regime: str, method: str, update: str, learner: str = "paper") -> 
         hashes = {
             "episodes": _hash_files([d / "episodes.csv" for d in dirs]),
             "evaluation": _hash_files(
-                [d / f"{k}_{EPISODES}.csv" for d in dirs for k in ("eval", "paths")]
+                [f(d, EPISODES) for d in dirs for f in (layout.eval_path, layout.paths_path)]
             ),
-            "checkpoint": _hash_checkpoints([d / f"checkpoint_{EPISODES}.pt" for d in dirs]),
+            "checkpoint": _hash_checkpoints([layout.checkpoint_path(d, EPISODES) for d in dirs]),
             "replay": replay,
         }
         coverage = {
@@ -199,7 +199,7 @@ def heading_rule_entry(regime: str) -> dict:
     from repro.evaluate import evaluate, make_cases
 
     task = TaskConfig(**REGIMES[regime])
-    cases = make_cases(task, HEADING_RULE_CASES, EVAL_SEED)
+    cases = make_cases(HEADING_RULE_CASES, EVAL_SEED)
     results, paths = evaluate(HeadingRule(1), task, cases, EVAL_SEED)
     h = hashlib.sha256()
     for frame in (results, paths):

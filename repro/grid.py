@@ -23,8 +23,8 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from repro import artifacts, lifecycle
-from repro.config import ConfigError, RunConfig
+from repro import artifacts, layout, lifecycle
+from repro.config import SLURM_DEFAULTS, ConfigError, RunConfig
 from repro.runs import RunLock, check_run, is_finished, run_dir
 from repro.train import train
 
@@ -120,7 +120,7 @@ def write_spec(data: Path, configs: list[RunConfig], seeds: list[int]) -> None:
     spec: a spec already there with the same episodes, checkpoints and evaluation cases
     keeps its methods and seeds, and gains these (``method_seeds``: each method's own), so a
     call for a subset never rewrites it with less."""
-    path = Path(data) / "grid.json"
+    path = Path(data) / layout.GRID_SPEC
     spec = {
         "episodes": configs[0].episodes,
         "checkpoints": list(configs[0].checkpoints),
@@ -325,13 +325,16 @@ def _run_submitit(work, out, device, executor, slurm) -> list[str]:
     folder = Path(out) / "submitit" / "%j"
     if executor == "slurm":
         ex = submitit.AutoExecutor(folder=folder, cluster="slurm")
-        params = {"timeout_min": slurm.get("time", 240), "cpus_per_task": slurm.get("cpus", 1)}
+        params = {
+            "timeout_min": slurm.get("time", SLURM_DEFAULTS["time"]),
+            "cpus_per_task": slurm.get("cpus", SLURM_DEFAULTS["cpus"]),
+        }
         if slurm.get("partition"):
             params["slurm_partition"] = slurm["partition"]
         ex.update_parameters(**params)
     else:
         ex = submitit.LocalExecutor(folder=folder)
-        ex.update_parameters(timeout_min=slurm.get("time", 240))
+        ex.update_parameters(timeout_min=slurm.get("time", SLURM_DEFAULTS["time"]))
     handles = [(j, ex.submit(_submitit_entry, j, str(out), device)) for j in work]
     failures = []
     for job, handle in handles:

@@ -157,7 +157,7 @@ def play(
     from repro.evaluate import evaluate, make_cases
 
     wanted = set(cases)
-    goals = make_cases(source.task, max(wanted) + 1, source.seed)
+    goals = make_cases(max(wanted) + 1, source.seed)
     finals, total = [], {}
 
     def on_step(env, case, step, action, ts, outcome):

@@ -46,6 +46,10 @@ TASK_DEFAULTS = {
 }
 """The env's task options and their defaults (``repro.env.load`` keywords; ``TaskConfig``
 takes its defaults from here)."""
+OBSTACLE_POSITIONS = ((0.6, 0.6), (0.6, -0.6), (-0.6, 0.6), (-0.6, -0.6))
+"""Where the cylinders of stages 2 and 3 stand at an episode's start (m). [ROBOTIS]"""
+OBSTACLE_RADIUS = 0.15
+"""The cylinders' radius (m). [ROBOTIS]"""
 START_POSE = (0.0, 0.0, 0.0)
 """Reset pose (x, y, yaw) of every episode, as the original."""
 FIRST_GOAL = (0.6, 0.0)

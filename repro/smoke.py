@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from repro import schema
+from repro import layout, schema
 from repro.config import METHODS, make_run_config
 from repro.report.tables import TABLE_IV_COLUMNS
 
@@ -47,7 +47,7 @@ def check_outputs(
     problems = []
     for m in methods:
         for s in seeds:
-            d = data / "runs" / m / f"seed{s}"
+            d = layout.run_dir(data / layout.RUNS, m, s)
             try:
                 verify_run(d)
             except Exception as e:
@@ -57,7 +57,7 @@ def check_outputs(
             if list(ep.columns) != list(schema.EPISODE_COLUMNS) or len(ep) != max(checkpoints):
                 problems.append(f"{d}/episodes.csv: bad columns or {len(ep)} rows")
             for c in checkpoints:
-                ev = pd.read_csv(d / f"eval_{c}.csv")
+                ev = pd.read_csv(layout.eval_path(d, c))
                 if len(ev) != eval_episodes:
                     problems.append(f"{d}/eval_{c}.csv: {len(ev)} rows != {eval_episodes}")
     for name in FIGURES:
@@ -144,7 +144,7 @@ def run_smoke(keep_dir: str | None = None, jobs: int = 2) -> int:
         ):
             stage(f"training {len(grid)} method(s) x {len(seeds)} seed(s) into {directory}")
             write_spec(directory, grid, seeds)
-            failures += run_grid(grid, seeds, directory / "runs", jobs=jobs, progress=False)
+            failures += run_grid(grid, seeds, directory / layout.RUNS, jobs=jobs, progress=False)
         if failures:
             print("smoke: training failed:\n  " + "\n  ".join(failures), file=sys.stderr)
             return 1

@@ -73,14 +73,14 @@ def _episodes(run: Path) -> int | None:
 def grid_status(grid: Path) -> list[MethodStatus]:
     """``grid`` holds ``runs/<method>/seed<k>/`` and, from ``repro reproduce``, grid.json."""
     spec = {}
-    if (grid / "grid.json").exists():
+    if (grid / layout.GRID_SPEC).exists():
         try:
-            spec = json.loads((grid / "grid.json").read_text())
+            spec = json.loads((grid / layout.GRID_SPEC).read_text())
         except (OSError, ValueError):
             spec = {}
     methods = list(spec.get("methods") or [])
     methods += sorted(
-        p.name for p in (grid / "runs").iterdir() if p.is_dir() and p.name not in methods
+        p.name for p in (grid / layout.RUNS).iterdir() if p.is_dir() and p.name not in methods
     )
     out = []
     for method in methods:

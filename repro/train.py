@@ -125,7 +125,7 @@ def _train(
     agent = DQNAgent(
         config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device, update
     )
-    cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
+    cases = make_cases(config.eval_episodes, config.eval_seed)
     batch = [_start_run(config, agent, k, seed, d, cases) for k, (seed, d) in enumerate(todo)]
     bar = _progress_bar(config, batch, progress)
     scalars = None

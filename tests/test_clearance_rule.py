@@ -65,7 +65,7 @@ def test_it_reads_the_gazebo_layout_where_the_task_has_it():
 def test_it_avoids_a_cylinder_the_heading_rule_hits():
     # Stage 2, the first cases: the rule is evaluated by the Table IV protocol like any policy.
     task = TaskConfig(stage=2, profile="ros_gazebo")
-    cases = make_cases(task, 10, 20_240_001)
+    cases = make_cases(10, 20_240_001)
     heading, _ = evaluate(HeadingRule(), task, cases, 20_240_001)
     clearance, _ = evaluate(reference_policy("clearance_rule", task), task, cases, 20_240_001)
     assert heading["collided"].sum() > 0  # otherwise this test checks nothing

@@ -260,7 +260,7 @@ def test_the_without_skipping_family_evaluates_each_checkpoint_of_a_skipping_run
     policy = load_policy(run, 2, action_skip=1)
     task = policy.config.task
     assert spec["task"] == json.loads(json.dumps(C.task_dict(task)))  # the run's own task
-    cases = make_cases(task, 3, policy.config.eval_seed)
+    cases = make_cases(3, policy.config.eval_seed)
     expected, _ = evaluate(policy, task, cases, policy.config.eval_seed)
     atomic_write_csv(tmp_path / "direct.csv", expected)
     assert f.read_bytes() == (tmp_path / "direct.csv").read_bytes()

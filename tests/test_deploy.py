@@ -41,7 +41,7 @@ def test_a_replayed_evaluation_through_the_mapping_takes_the_same_actions():
     observer = Observer.for_policy(robot_policy)
     env = nav.load(task.stage, seed=0, time_limit=task.time_limit, **task.env_options())
     steps = 0
-    for goal in make_cases(task, 5, 20_240_001):
+    for goal in make_cases(5, 20_240_001):
         ts = nav.reset_to(env, start=(0.0, 0.0, 0.0), goal=tuple(goal))
         first = True
         while True:

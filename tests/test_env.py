@@ -117,6 +117,14 @@ def test_get_set_state_round_trip(stage):
 # --- sensors, kinematics ---------------------------------------------------------------
 
 
+LIDAR_OFFSET = (-0.032, 0.0)  # the LDS-01 mount in the robot frame (x, y), m [ROBOTIS]
+
+
+def lidar_position(env) -> np.ndarray:
+    """World (x, y) of the model's LiDAR site."""
+    return env.physics.named.data.site_xpos["lidar", :2].copy()
+
+
 def _analytic_ranges(lidar_xy, yaw, cylinders):
     out = []
     px, py = lidar_xy
@@ -157,8 +165,8 @@ def test_lidar_geometry(stage, poses):
         env.physics.set_robot_pose(x, y, yaw)
         env.physics.forward()
         c, s = math.cos(yaw), math.sin(yaw)
-        lidar_xy = (x + c * nav.LIDAR_OFFSET[0], y + s * nav.LIDAR_OFFSET[0])
-        np.testing.assert_allclose(env.physics.lidar_position(), lidar_xy, atol=1e-9)
+        lidar_xy = (x + c * LIDAR_OFFSET[0], y + s * LIDAR_OFFSET[0])
+        np.testing.assert_allclose(lidar_position(env), lidar_xy, atol=1e-9)
         expected = _analytic_ranges(lidar_xy, yaw, cylinders)
         np.testing.assert_allclose(env.physics.lidar(), expected, atol=0.01)
         assert env.physics.lidar().shape == (24,)

@@ -188,7 +188,7 @@ def test_gazebo_beam_layout_geometry():
     for x, y, yaw in [(0.0, 0.0, 0.0), (1.2, -0.7, 0.3), (-1.5, 1.5, 2.5), (0.3, 1.6, -1.0)]:
         env.physics.set_robot_pose(x, y, yaw)
         env.physics.forward()
-        px, py = env.physics.lidar_position()
+        px, py = env.physics.named.data.site_xpos["lidar", :2]
         expected = []
         for a in angles:
             dx, dy = math.cos(yaw + a), math.sin(yaw + a)
@@ -380,13 +380,6 @@ def test_sample_start_pose(stage):
     ]
     with pytest.raises(ValueError):
         E.sample_start_pose(rng, goal, 4)
-
-
-def test_sample_goal_stage_argument_deprecated():
-    a, b = np.random.RandomState(3), np.random.RandomState(3)
-    with pytest.warns(DeprecationWarning):
-        with_stage = E.sample_goal(a, (0.6, 0.0), 2)
-    assert with_stage == E.sample_goal(b, (0.6, 0.0))
 
 
 # --- gymnasium ---------------------------------------------------------------------------

@@ -64,7 +64,7 @@ def test_the_onnx_policy_reproduces_the_committed_evaluation(method, tmp_path):
     config, _, _ = load_run_checkpoint(run, CHECKPOINT)
     policy = Both(tmp_path / "policy.onnx", load_policy(run, CHECKPOINT))
     assert policy.action_skip == config.agent.action_skip
-    cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
+    cases = make_cases(config.eval_episodes, config.eval_seed)
     results, _ = evaluate(policy, config.task, cases, config.eval_seed)
     # every decision of every case was compared: ceil(steps / skip) per case
     skip = config.agent.action_skip

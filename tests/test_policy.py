@@ -30,7 +30,7 @@ def test_the_skip_rule_repeats_between_decision_steps():
 @pytest.mark.skipif(not (RUN / "checkpoint_3000.pt").exists(), reason="no committed run")
 def test_load_policy_reproduces_the_recorded_evaluation_of_a_committed_run():
     policy = repro.load_policy(RUN, 3000)
-    cases = make_cases(policy.config.task, 5, policy.config.eval_seed)
+    cases = make_cases(5, policy.config.eval_seed)
     results, _ = evaluate(policy, policy.config.task, cases, policy.config.eval_seed)
     recorded = pd.read_csv(RUN / "eval_3000.csv").head(5)
     pd.testing.assert_frame_equal(results, recorded, check_dtype=False)
@@ -61,7 +61,7 @@ def test_heading_rule_turns_toward_the_goal():
 def test_heading_rule_solves_the_ideal_task_from_the_origin():
     # The reference that motivated the ROS-Gazebo profile: 100% in the exact, synchronous task.
     task = make_run_config("dqn").task
-    cases = make_cases(task, 10, 20_240_001)
+    cases = make_cases(10, 20_240_001)
     results, _ = evaluate(HeadingRule(), task, cases, 20_240_001)
     assert results["success"].all()
     slow, _ = evaluate(HeadingRule(action_skip=10), task, cases, 20_240_001)

@@ -78,7 +78,7 @@ def test_the_heading_rule_case_matches_its_evaluation(tmp_path, capsys, suffix):
     from repro.evaluate import evaluate, make_cases
 
     config = RunConfig()
-    cases = make_cases(config.task, 8, config.eval_seed)
+    cases = make_cases(8, config.eval_seed)
     results, _ = evaluate(HeadingRule(5), config.task, cases, config.eval_seed)
     steps = int(results["steps"].iloc[7])  # a short case, after 7 played unrecorded
 

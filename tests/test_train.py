@@ -83,16 +83,15 @@ def test_checkpoint_round_trip_reproduces_the_recorded_evaluation(tmp_path):
     config, net, meta = load_checkpoint(d / "checkpoint_4.pt")
     assert config == cfg and meta["seed"] == 0 and meta["episode"] == 4
     assert json.loads(meta["versions"])["torch"] == torch.__version__
-    cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
+    cases = make_cases(config.eval_episodes, config.eval_seed)
     results, _ = evaluate_model(net, config, cases)
     recorded = pd.read_csv(d / "eval_4.csv")
     pd.testing.assert_frame_equal(results.reset_index(drop=True), recorded, check_dtype=False)
 
 
 def test_evaluation_cases_are_fixed_and_disjoint_from_training_goals():
-    task = make_run_config("dqn").task
-    a = make_cases(task, 100, 20_240_001)
-    b = make_cases(task, 100, 20_240_001)
+    a = make_cases(100, 20_240_001)
+    b = make_cases(100, 20_240_001)
     assert np.array_equal(a, b) and a.shape == (100, 2)
     assert np.abs(a).max() <= 1.2 + 1e-9
     mean_distance = np.hypot(a[:, 0], a[:, 1]).mean()

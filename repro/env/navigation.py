@@ -20,7 +20,6 @@ import collections
 import math
 import os
 import re
-import warnings
 
 import dm_env
 import mujoco
@@ -35,6 +34,8 @@ from repro.schema import (
     CONTROL_TIMESTEP,
     ENV_PROFILE_OPTIONS,
     FIRST_GOAL,
+    OBSTACLE_POSITIONS,
+    OBSTACLE_RADIUS,
     START_POSE,
     TASK_DEFAULTS,
     TIME_LIMIT,
@@ -63,7 +64,6 @@ NUM_ACTIONS = len(ANGULAR_VELOCITIES)
 NUM_BEAMS = 24
 LIDAR_MIN_RANGE = 0.12
 LIDAR_MAX_RANGE = 3.5
-LIDAR_OFFSET = (-0.032, 0.0)  # mount position in the robot frame (x, y), metres
 OBS_DIM = NUM_BEAMS + 2
 # Beam directions (rad, CCW from the heading). "uniform": k * 15 deg. "gazebo": the
 # lds_lfcd_sensor's 24 samples over [min_angle 0, max_angle 6.28319] (MultiRayShape::Init:
@@ -79,8 +79,6 @@ BEAM_ANGLES = {
 MAX_GOAL_DISTANCE = 2.0 * math.sqrt(2.0) * ARENA_HALF_WIDTH
 """Upper bound of the distance observation: the diagonal of the free space (5.23 m)."""
 START_CLEARANCE = 0.3  # sample_start_pose: metres from walls, goal and obstacle surfaces
-OBSTACLE_POSITIONS = ((0.6, 0.6), (0.6, -0.6), (-0.6, 0.6), (-0.6, -0.6))
-OBSTACLE_RADIUS = 0.15
 OBSTACLE_ANGULAR_VELOCITY = 0.5  # stage 3, rad/s about the origin
 STAGES = (1, 2, 3)
 
@@ -320,7 +318,6 @@ class Physics(dm_mujoco.Physics):
         )
         self._wheel_left_qpos, self._wheel_right_qpos = (int(i) for i in self._wheel_qpos)
         self._goal_mocap = int(m.body("goal").mocapid[0])
-        self._lidar_site = m.site("lidar").id
         hazard = np.zeros(m.ngeom, dtype=bool)
         for i in range(m.ngeom):
             name = m.geom(i).name
@@ -369,10 +366,6 @@ class Physics(dm_mujoco.Physics):
         """(left, right) wheel joint angles, rad (the encoders)."""
         return self._qpos[self._wheel_qpos].copy()
 
-    def lidar_position(self):
-        """World (x, y) of the LiDAR origin."""
-        return self._d.site_xpos[self._lidar_site, :2].copy()
-
     def lidar_raw(self, out=None):
         """Noise-free ranges, no return mapped to the maximum range, not clipped below."""
         out = np.empty(NUM_BEAMS) if out is None else out
@@ -414,20 +407,14 @@ class Physics(dm_mujoco.Physics):
             self._qvel[dof_adr] = OBSTACLE_ANGULAR_VELOCITY
 
 
-def sample_goal(random_state, previous_goal, stage=None):
+def sample_goal(random_state, previous_goal):
     """Draws a goal with the ROBOTIS stage 1-3 respawn rule (a pure function of the state).
 
     Candidates lie on a 0.1 m grid in [-1.2, 1.2]^2. A candidate is rejected if it lies
     within 0.4 m on both axes of an obstacle site (+-0.6, +-0.6) or of the origin, or closer
     than 1 m on both axes to `previous_goal` (the goal being replaced); `previous_goal` may
-    be None. The rule is the same in every stage: `stage` is deprecated and ignored.
+    be None. The rule is the same in every stage.
     """
-    if stage is not None:
-        warnings.warn(
-            "sample_goal's stage argument is deprecated: the rule is the same in every stage",
-            DeprecationWarning,
-            stacklevel=2,
-        )
     if previous_goal is None:
         px = py = math.inf
     else:

@@ -1,7 +1,7 @@
 """Report: Fig. 6, Fig. 7, success rate, trajectories and Table IV from the grid's CSV files.
 
-Reads CSV only (no torch, no simulator run), so it runs wherever the data directory is; the
-trajectories of an obstacle stage import the env module for the cylinders' geometry.
+Reads CSV only and imports neither torch nor the simulator (tested), so it runs wherever the
+data directory is; the cylinders' geometry comes from ``repro.schema``.
 ``make_all`` raises ``repro.artifacts.CorruptFileError`` (one line, naming the file) when a
 finished run's files do not match its manifest or a CSV is malformed.
 """

@@ -154,14 +154,14 @@ def source_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
     rules = [m for m in methods if m in BASELINES]
     sources = dict.fromkeys(split_key(m)[0] for m in methods if m not in rules)
     if not sources:
-        return [("baselines", rules)] if rules else []
+        return [(layout.BASELINES, rules)] if rules else []
     return [(src, rules + [m for m in methods if split_key(m)[0] == src]) for src in sources]
 
 
 def source_title(source: str) -> str:
-    if source == "baselines":
+    if source == layout.BASELINES:
         return "The reference rules (not learned)"
-    where = "the ideal task, stage 1" if source == "runs" else f"`{source}`"
+    where = "the ideal task, stage 1" if source == layout.MAIN_SOURCE else f"`{source}`"
     return f"Trained in {where} (`data/{source}`)"
 
 

@@ -26,6 +26,8 @@ from repro.schema import (  # noqa: E402
     ABLATION_METHODS,
     ARENA_HALF_WIDTH,
     FIGURE_PANEL_ORDER,
+    OBSTACLE_POSITIONS,
+    OBSTACLE_RADIUS,
     PAPER_METHODS,
     REFERENCE_RULES,
     START_POSE,
@@ -38,6 +40,7 @@ GOAL_RADIUS = TASK_DEFAULTS["goal_radius"]
 MAX_WINDOW = 50
 
 _COLORS = {"dqn": "tab:blue", "dqn_gru": "tab:orange", "dqn_gru_skip": "tab:green"}
+CLEARANCE_RULE_COLOR = "tab:brown"  # the clearance rule's lines, in every figure
 
 
 def method_color(method: str) -> str:
@@ -173,7 +176,7 @@ def success_figure(
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 5.0), layout="constrained")
     for r in [] if references is None else references.itertuples(index=False):
         policy, skip = REFERENCE_RULES[r.method]
-        color = "0.25" if policy == "heading_rule" else "tab:brown"
+        color = "0.25" if policy == "heading_rule" else CLEARANCE_RULE_COLOR
         style = {"color": color, "lw": 1, "ls": ":" if skip != 1 else "-."}
         ax_s.axhline(100 * r.success_rate, label=method_label(r.method), **style)
         if np.isfinite(r.time_to_goal_s):
@@ -285,9 +288,6 @@ def _draw_obstacles(ax, stages: set[int]) -> list:
     starts them, with the band they sweep); legend handles of what was drawn."""
     if not stages - {1}:
         return []
-    # The simulator's module, imported only here: a walls-only report needs no simulator.
-    from repro.env.navigation import OBSTACLE_POSITIONS, OBSTACLE_RADIUS
-
     for x, y in OBSTACLE_POSITIONS:
         ax.add_patch(Circle((x, y), OBSTACLE_RADIUS, color="0.55", zorder=3))
     handles = [Line2D([], [], ls="", marker="o", ms=9, color="0.55", label="cylinder (start)")]

@@ -23,6 +23,7 @@ import re
 import numpy as np
 import pandas as pd
 
+from repro import layout
 from repro.report import stats
 from repro.report.conditions import split_key
 from repro.report.tables import csv_text
@@ -64,7 +65,10 @@ def latency_seeds(seeds: pd.DataFrame) -> pd.DataFrame:
         return rows.assign(latency_s=[], trained_in=[], bare=[])
     rows["latency_s"] = rows["condition"].str.extract(_LATENCY.pattern)[0].astype(float)
     keys = rows["method"].map(split_key)
-    rows["trained_in"] = [s if s not in ("runs", "baselines") else "ideal" for s, _ in keys]
+    rows["trained_in"] = [
+        s if s not in (layout.MAIN_SOURCE, layout.BASELINES) else layout.regime_name()
+        for s, _ in keys
+    ]
     rows["bare"] = [bare for _, bare in keys]
     return rows
 

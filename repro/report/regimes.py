@@ -21,6 +21,7 @@ from repro import layout
 from repro.report import robotis, stats
 from repro.report.conditions import pct
 from repro.report.data import Dataset
+from repro.report.figures import CLEARANCE_RULE_COLOR
 from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
 # The rules each method is tested against (skip 1: as the paper's methods decide at each step).
@@ -330,7 +331,10 @@ def _case_cell(r) -> str:
     return f"{failed}; {solved}"
 
 
-RULE_STYLES = {"heading_rule": {"color": "black"}, "clearance_rule": {"color": "tab:brown"}}
+RULE_STYLES = {
+    "heading_rule": {"color": "black"},
+    "clearance_rule": {"color": CLEARANCE_RULE_COLOR},
+}
 
 
 def regimes_figure(regimes: list[Regime]):

@@ -46,7 +46,7 @@ screen_dir = layout.robotis_screen_dir
 
 
 def has_robotis_screen(data_dir: str | Path) -> bool:
-    return (screen_dir(data_dir) / "runs").is_dir()
+    return (screen_dir(data_dir) / layout.RUNS).is_dir()
 
 
 def reference_rule_path(data_dir: str | Path, policy: str, skip: int) -> Path:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from repro import layout
 from repro.artifacts import CorruptFileError, atomic_write_text
 from repro.report import conditions
 from repro.report.data import Dataset, read_csv_checked
@@ -44,8 +45,7 @@ COLUMNS = [
 def rule_eval_path(reference_dir: str | Path, condition: str) -> Path:
     """The heading rule's per-case evaluation in ``condition`` (the sweep evaluates the rule,
     one deterministic policy, as seed 0 at checkpoint 0: ``repro.conditions``)."""
-    root = Path(reference_dir) / "conditions" / condition / "baselines" / RULE
-    return root / "seed0" / "eval_0.csv"
+    return layout.conditions_eval_path(reference_dir, condition, layout.BASELINES, RULE, 0, 0)
 
 
 def _cases(frame: pd.DataFrame, path: Path) -> pd.DataFrame:

@@ -48,7 +48,7 @@ screen_dir = layout.screen_dir
 
 
 def has_screen(data_dir: str | Path) -> bool:
-    return any((screen_dir(data_dir, s) / "runs").is_dir() for s in STAGES)
+    return any((screen_dir(data_dir, s) / layout.RUNS).is_dir() for s in STAGES)
 
 
 def screen_summary(data_dir: str | Path) -> pd.DataFrame:
@@ -66,7 +66,7 @@ def screen_summary(data_dir: str | Path) -> pd.DataFrame:
     rows = []
     for s in STAGES:
         d = screen_dir(data_dir, s)
-        if not (d / "runs").is_dir():
+        if not (d / layout.RUNS).is_dir():
             continue
         ds = load(d)
         per_seed = per_seed_eval(ds)

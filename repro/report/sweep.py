@@ -205,7 +205,7 @@ def sweep_checkpoint(data_dir: str | Path) -> int:
     last), ``CHECKPOINT`` where none says."""
     lasts = []
     for sub in sorted(p for p in (Path(data_dir) / SWEEP_SUBDIR).glob("*") if p.is_dir()):
-        spec = sub / "grid.json"
+        spec = sub / layout.GRID_SPEC
         if spec.exists():
             try:
                 lasts.append(max(int(c) for c in json.loads(spec.read_text())["checkpoints"]))
