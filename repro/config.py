@@ -170,6 +170,11 @@ MAX_HIDDEN = 4096
 holds 100 M weights; far wider ones fail to allocate, with a traceback."""
 
 
+SLURM_DEFAULTS = {"time": 240, "cpus": 1}
+"""A SLURM grid's job time limit (minutes) and cpus per task (``repro.grid``; the CLI's
+defaults)."""
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """Algorithm 1 (DQN, optionally with a GRU over a window and action skipping)."""
@@ -235,7 +240,8 @@ class AgentConfig:
     def __post_init__(self):
         _check_types(self)
         _check(
-            self.network in ("mlp", "gru"), f"network must be 'mlp' or 'gru', got {self.network!r}"
+            self.network in schema.NETWORKS,
+            f"network must be one of {list(schema.NETWORKS)}, got {self.network!r}",
         )
         for name in (
             "history",

@@ -46,12 +46,19 @@ TASK_DEFAULTS = {
 }
 """The env's task options and their defaults (``repro.env.load`` keywords; ``TaskConfig``
 takes its defaults from here)."""
+OBSTACLE_POSITIONS = ((0.6, 0.6), (0.6, -0.6), (-0.6, 0.6), (-0.6, -0.6))
+"""Where the cylinders of stages 2 and 3 stand at an episode's start (m). [ROBOTIS]"""
+OBSTACLE_RADIUS = 0.15
+"""The cylinders' radius (m). [ROBOTIS]"""
 START_POSE = (0.0, 0.0, 0.0)
 """Reset pose (x, y, yaw) of every episode, as the original."""
 FIRST_GOAL = (0.6, 0.0)
 """The first goal of the ROBOTIS respawn sequence (m)."""
 
 # -- the methods ------------------------------------------------------------------------------
+NETWORKS = ("mlp", "gru")
+"""The network kinds a method may name (``AgentConfig.network``); each is implemented once,
+in ``repro.agents.networks.ARCHITECTURES`` (tested to hold exactly these)."""
 PAPER_METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
 """The paper's three methods, in the order its tables list them (``make reproduce``)."""
 ABLATION_METHODS = ("dqn_nodrop", "dqn_stack", "dqn_skip")

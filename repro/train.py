@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from repro import artifacts, lifecycle, runs
+from repro import artifacts, layout, lifecycle, runs
 from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.agents.update import BACKENDS
@@ -125,7 +125,7 @@ def _train(
     agent = DQNAgent(
         config.agent, [s for s, _ in todo], nav.OBS_DIM, nav.NUM_ACTIONS, device, update
     )
-    cases = make_cases(config.task, config.eval_episodes, config.eval_seed)
+    cases = make_cases(config.eval_episodes, config.eval_seed)
     batch = [_start_run(config, agent, k, seed, d, cases) for k, (seed, d) in enumerate(todo)]
     bar = _progress_bar(config, batch, progress)
     scalars = None
@@ -262,9 +262,9 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     agent.end_episode(k)
     results = None
     if run.episode in config.checkpoints:
-        name = f"checkpoint_{run.episode}.pt"
-        run.written[name] = runs.save_checkpoint(
-            run.dir / name, agent.online, k, config, run.seed, run.episode
+        path = layout.checkpoint_path(run.dir, run.episode)
+        run.written[path.name] = runs.save_checkpoint(
+            path, agent.online, k, config, run.seed, run.episode
         )
         try:
             results, paths = evaluate_model(agent.online.copy_models([k]), config, cases)
