@@ -76,9 +76,9 @@ def _profile_elements() -> dict[str, dict]:
 
     ideal = PROFILES["ideal"]
     groups = {"latency": ("compute_latency", "latency_jitter")}
-    groups.update({k: (k,) for k in PROFILES["ros_gazebo"] if k not in groups["latency"]})
+    groups.update({k: (k,) for k in ENV_PROFILE_OPTIONS if k not in groups["latency"]})
     groups["latency_jitter"] = ("latency_jitter",)
-    return {name: {k: ideal[k] for k in keys} for name, keys in groups.items()}
+    return {name: {k: getattr(ideal, k) for k in keys} for name, keys in groups.items()}
 
 
 def conditions() -> list[Condition]:

@@ -23,6 +23,7 @@ from repro import schema
 from repro.schema import (
     ENV_PROFILE_OPTIONS,
     MAX_TIME_LIMIT,
+    LoopOptions,
     resolve_env_profile,
     time_limit_problem,
 )
@@ -146,7 +147,7 @@ class TaskConfig:
         except ValueError as e:
             raise ConfigError(str(e)) from None
 
-    def profile_options(self) -> dict:
+    def profile_options(self) -> LoopOptions:
         """The resolved values of every profile option (the profile's, then overrides)."""
         return resolve_env_profile(
             self.profile, **{name: getattr(self, name) for name in ENV_PROFILE_OPTIONS}

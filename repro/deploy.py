@@ -58,9 +58,9 @@ class Observer:
         """The observer of a ``TaskConfig`` (a run's ``config.task``)."""
         options = task.profile_options()
         return cls(
-            options["beam_layout"],
-            options["near_range"],
-            options["odometry"] == "ground_truth_30hz",
+            options.beam_layout,
+            options.near_range,
+            options.odometry == "ground_truth_30hz",
         )
 
     @classmethod

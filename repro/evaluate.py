@@ -124,7 +124,7 @@ def reference_policy(name: str, task: TaskConfig, action_skip: int = 1) -> Polic
     if name == "heading_rule":
         return HeadingRule(action_skip)
     if name == "clearance_rule":
-        layout = task.profile_options()["beam_layout"]
+        layout = task.profile_options().beam_layout
         return ClearanceRule(nav.BEAM_ANGLES[layout], action_skip)
     raise ValueError(f"unknown reference policy {name!r}; choose from {REFERENCE_POLICIES}")
 

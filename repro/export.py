@@ -75,7 +75,7 @@ def metadata(run_dir: str | Path, checkpoint: int, config, meta: dict) -> dict[s
     from repro.layout import checkpoint_path
 
     options = config.task.profile_options()
-    layout = options["beam_layout"]
+    layout = options.beam_layout
     observation = [f"range_{k}" for k in range(nav.NUM_BEAMS)] + ["heading", "distance"]
     values = {
         "method": config.method,
@@ -86,8 +86,8 @@ def metadata(run_dir: str | Path, checkpoint: int, config, meta: dict) -> dict[s
         "observation": observation,
         "beam_layout": layout,
         "beam_angles": list(nav.BEAM_ANGLES[layout]),
-        "near_range": options["near_range"],  # below 0.12 m: 'clip' to it, or 'no_hit' (3.5)
-        "goal_terms_rounded": options["odometry"] == "ground_truth_30hz",  # to 2 decimals
+        "near_range": options.near_range,  # below 0.12 m: 'clip' to it, or 'no_hit' (3.5)
+        "goal_terms_rounded": options.odometry == "ground_truth_30hz",  # to 2 decimals
         "seed": meta["seed"],
         "checkpoint": checkpoint,
         "checkpoint_sha256": artifacts.sha256_file(checkpoint_path(run_dir, checkpoint)),

@@ -7,6 +7,7 @@ use the same names and numbers as the code that writes the files.
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass, fields, replace
 
 # -- the task ---------------------------------------------------------------------------------
 CONTROL_TIMESTEP = 0.2
@@ -135,53 +136,88 @@ PATH_COLUMNS = ("case", "step", "x", "y")
 
 # -- env profiles -----------------------------------------------------------------------------
 # Pure data and validation, so that TaskConfig can check them without importing MuJoCo.
-ENV_PROFILE_OPTIONS = (
-    "compute_latency",
-    "latency_jitter",
-    "beam_layout",
-    "near_range",
-    "collision_rule",
-    "wheel_acceleration",
-    "odometry",
-    "stop_on_goal",
-)
-"""The ROS-Gazebo loop elements, each its own env option (README_ENV.md has the sources)."""
-ENV_PROFILES = {
-    "ideal": {
-        "compute_latency": 0.0,
-        "latency_jitter": 0.0,
-        "beam_layout": "uniform",
-        "near_range": "clip",
-        "collision_rule": "contact_or_range",
-        "wheel_acceleration": 0.0,
-        "odometry": "wheel",
-        "stop_on_goal": False,
-    },
-    "ros_gazebo": {
-        "compute_latency": 0.15,
-        "latency_jitter": 0.05,
-        "beam_layout": "gazebo",
-        "near_range": "no_hit",
-        "collision_rule": "scan",
-        "wheel_acceleration": 1.0,
-        "odometry": "ground_truth_30hz",
-        "stop_on_goal": True,
-    },
-}
-"""Defaults of each profile: "ideal" is the synchronous task; "ros_gazebo" the paper's loop."""
 _ENV_CHOICES = {
     "beam_layout": ("uniform", "gazebo"),
     "near_range": ("clip", "no_hit"),
     "collision_rule": ("contact_or_range", "scan"),
     "odometry": ("wheel", "ground_truth_30hz"),
 }
+_ENV_TIMES = ("compute_latency", "latency_jitter", "wheel_acceleration")
 
 
-def resolve_env_profile(profile: str = "ideal", **options) -> dict:
-    """The profile's option values with the given (non-None) ``options`` overriding them.
+@dataclass(frozen=True)
+class LoopOptions:
+    """The ROS-Gazebo loop elements, each its own env option, resolved (what the physics
+    runs). The defaults are the ideal task's. What each means, with its source: the
+    ``repro.config.TaskConfig`` field of the same name (and README_ENV.md).
 
-    Raises ValueError (one line) on an unknown profile, option or value, a negative time or
-    acceleration, or ``latency_jitter > compute_latency``.
+    Raises ValueError (one line) on an unknown value, a negative time or acceleration, or
+    ``latency_jitter > compute_latency``.
+    """
+
+    compute_latency: float = 0.0
+    latency_jitter: float = 0.0
+    beam_layout: str = "uniform"
+    near_range: str = "clip"
+    collision_rule: str = "contact_or_range"
+    wheel_acceleration: float = 0.0
+    odometry: str = "wheel"
+    stop_on_goal: bool = False
+
+    def __post_init__(self):
+        for key in _ENV_TIMES:
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or value != value:
+                raise ValueError(f"{key} must be a real number, got {value!r}.")
+            if not (0.0 <= value < float("inf")):
+                raise ValueError(f"{key} must be finite and >= 0, got {value!r}.")
+            object.__setattr__(self, key, float(value))
+        if self.latency_jitter > self.compute_latency:
+            raise ValueError(
+                f"latency_jitter ({self.latency_jitter!r}) must not exceed compute_latency "
+                f"({self.compute_latency!r}): the latency must stay >= 0."
+            )
+        for key, allowed in _ENV_CHOICES.items():
+            if getattr(self, key) not in allowed:
+                raise ValueError(
+                    f"Unknown {key} {getattr(self, key)!r}; allowed values are {allowed}."
+                )
+        if not isinstance(self.stop_on_goal, bool):
+            raise ValueError(f"stop_on_goal must be True or False, got {self.stop_on_goal!r}.")
+
+    @property
+    def synchronous(self) -> bool:
+        """True where nothing needs substeps: the exact ideal step, one physics call per tick."""
+        return (
+            self.compute_latency == 0.0
+            and self.latency_jitter == 0.0
+            and self.wheel_acceleration == 0.0
+            and self.odometry == "wheel"
+        )
+
+
+ENV_PROFILE_OPTIONS = tuple(f.name for f in fields(LoopOptions))
+"""The names of the loop elements (README_ENV.md has the sources)."""
+ENV_PROFILES = {
+    "ideal": LoopOptions(),
+    "ros_gazebo": LoopOptions(
+        compute_latency=0.15,
+        latency_jitter=0.05,
+        beam_layout="gazebo",
+        near_range="no_hit",
+        collision_rule="scan",
+        wheel_acceleration=1.0,
+        odometry="ground_truth_30hz",
+        stop_on_goal=True,
+    ),
+}
+"""Defaults of each profile: "ideal" is the synchronous task; "ros_gazebo" the paper's loop."""
+
+
+def resolve_env_profile(profile: str = "ideal", **options) -> LoopOptions:
+    """The profile's loop options with the given (non-None) ``options`` overriding them.
+
+    Raises ValueError (one line) on an unknown profile, option or value (``LoopOptions``).
     """
     if profile not in ENV_PROFILES:
         raise ValueError(
@@ -192,23 +228,4 @@ def resolve_env_profile(profile: str = "ideal", **options) -> dict:
         raise ValueError(
             f"Unknown profile option(s) {unknown}; allowed are {list(ENV_PROFILE_OPTIONS)}."
         )
-    out = dict(ENV_PROFILES[profile])
-    out.update({k: v for k, v in options.items() if v is not None})
-    for key in ("compute_latency", "latency_jitter", "wheel_acceleration"):
-        value = out[key]
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or value != value:
-            raise ValueError(f"{key} must be a real number, got {value!r}.")
-        if not (0.0 <= value < float("inf")):
-            raise ValueError(f"{key} must be finite and >= 0, got {value!r}.")
-        out[key] = float(value)
-    if out["latency_jitter"] > out["compute_latency"]:
-        raise ValueError(
-            f"latency_jitter ({out['latency_jitter']!r}) must not exceed compute_latency "
-            f"({out['compute_latency']!r}): the latency must stay >= 0."
-        )
-    for key, allowed in _ENV_CHOICES.items():
-        if out[key] not in allowed:
-            raise ValueError(f"Unknown {key} {out[key]!r}; allowed values are {allowed}.")
-    if not isinstance(out["stop_on_goal"], bool):
-        raise ValueError(f"stop_on_goal must be True or False, got {out['stop_on_goal']!r}.")
-    return out
+    return replace(ENV_PROFILES[profile], **{k: v for k, v in options.items() if v is not None})

@@ -1,6 +1,7 @@
 """The conditions sweep: the fixed list, caching, and its report against hand computation."""
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pandas as pd
@@ -28,7 +29,7 @@ def test_the_condition_list_is_the_one_fixed_in_advance():
         "ros_gazebo_stage3",
     ]
     assert len(names) == len(set(names))
-    ideal, ros = PROFILES["ideal"], PROFILES["ros_gazebo"]
+    ideal, ros = asdict(PROFILES["ideal"]), asdict(PROFILES["ros_gazebo"])
     elements = [n for n in names if n.startswith("ros_gazebo_without_")]
     # leave-one-out: every element of the profile is switched back once, and nothing else
     switched = set()
@@ -85,9 +86,9 @@ def test_a_condition_names_its_task_whatever_the_run_was_trained_on():
     assert ideal.profile_options() == TaskConfig().profile_options()
     assert ideal.lidar_noise == 0.02  # not a regime field: the run's own value stays
     slow = C.evaluation_task(by_name["ros_gazebo_C0.2"], trained)
-    assert (slow.stage, slow.profile_options()["compute_latency"]) == (1, 0.2)
+    assert (slow.stage, slow.profile_options().compute_latency) == (1, 0.2)
     loop = C.evaluation_task(by_name["ros_gazebo"], trained)
-    assert loop.profile_options()["compute_latency"] == 0.15  # the profile's, not the run's 0.3
+    assert loop.profile_options().compute_latency == 0.15  # the profile's, not the run's 0.3
     assert C.evaluation_task(by_name["ros_gazebo_stage2"], trained).stage == 2
 
 

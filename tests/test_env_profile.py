@@ -35,12 +35,12 @@ def _rollout(env, actions):
 
 
 def test_profile_defaults_and_overrides():
-    assert E.load().task.options == ENV_PROFILES["ideal"]
-    assert E.load(profile="ros_gazebo").task.options == ENV_PROFILES["ros_gazebo"]
+    assert E.load().task.loop == ENV_PROFILES["ideal"]
+    assert E.load(profile="ros_gazebo").task.loop == ENV_PROFILES["ros_gazebo"]
     task = E.load(profile="ros_gazebo", compute_latency=0.3, stop_on_goal=False).task
-    assert task.compute_latency == 0.3 and task.stop_on_goal is False
-    assert task.beam_layout == "gazebo"  # the rest still from the profile
-    assert E.load(beam_layout="gazebo").task.compute_latency == 0.0
+    assert task.loop.compute_latency == 0.3 and task.loop.stop_on_goal is False
+    assert task.loop.beam_layout == "gazebo"  # the rest still from the profile
+    assert E.load(beam_layout="gazebo").task.loop.compute_latency == 0.0
 
 
 @pytest.mark.parametrize(
@@ -72,7 +72,7 @@ def test_named_constructors():
         env = make(seed=1, profile="ros_gazebo", lidar_noise=0.0)
         assert env.task.stage == stage and env.task.lidar_noise == 0.0
         assert isinstance(env, E.NavigationEnvironment)
-        assert env.task.options == ENV_PROFILES["ros_gazebo"]
+        assert env.task.loop == ENV_PROFILES["ros_gazebo"]
 
 
 # --- episode end and elapsed time ----------------------------------------------------------
@@ -391,7 +391,7 @@ def test_gym_registration_and_info():
     assert set(E.GYM_IDS.values()) <= set(gymnasium.registry)
     env = gymnasium.make("repro/NavStage1-v0", profile="ros_gazebo", lidar_noise=0.0)
     dm_env = env.get_wrapper_attr("dm_env")
-    assert dm_env.task.options == ENV_PROFILES["ros_gazebo"]
+    assert dm_env.task.loop == ENV_PROFILES["ros_gazebo"]
     assert dm_env.task.lidar_noise == 0.0
     assert env.metadata["render_fps"] == 5
     high = env.observation_space.high
@@ -424,8 +424,8 @@ def test_task_config_profile_fields():
     task = TaskConfig(profile="ros_gazebo", compute_latency=0.3)
     assert task.env_options()["profile"] == "ros_gazebo"
     env = E.load(task.stage, seed=0, time_limit=task.time_limit, **task.env_options())
-    assert env.task.options == task.profile_options()
-    assert env.task.compute_latency == 0.3 and env.task.beam_layout == "gazebo"
+    assert env.task.loop == task.profile_options()
+    assert env.task.loop.compute_latency == 0.3 and env.task.loop.beam_layout == "gazebo"
     assert TaskConfig().env_options() == {
         "lidar_noise": 0.01,
         "collision_penalty": -100.0,

@@ -33,12 +33,14 @@ from repro.schema import (
     ARENA_HALF_WIDTH,
     CONTROL_TIMESTEP,
     ENV_PROFILE_OPTIONS,
+    ENV_PROFILES,
     FIRST_GOAL,
     OBSTACLE_POSITIONS,
     OBSTACLE_RADIUS,
     START_POSE,
     TASK_DEFAULTS,
     TIME_LIMIT,
+    LoopOptions,
     resolve_env_profile,
     time_limit_problem,
 )
@@ -183,10 +185,8 @@ def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **o
         no such limit; the ROBOTIS example's 501).
       profile: "ideal" (the synchronous task, the default) or "ros_gazebo" (the ROS-Gazebo
         loop of the paper); it only sets the defaults of `PROFILE_OPTIONS`.
-      **options: task options (`DEFAULT_TASK_OPTIONS`: lidar_noise, collision_penalty,
-        goal_reward, goal_radius, collision_range) and profile options (compute_latency,
-        latency_jitter, beam_layout, near_range, collision_rule, wheel_acceleration,
-        odometry, stop_on_goal); an option given here (not None) overrides the profile.
+      **options: task options (`DEFAULT_TASK_OPTIONS`) and profile options
+        (`PROFILE_OPTIONS`); a profile option given here (not None) overrides the profile.
 
     Raises:
       ValueError: on an unknown stage, profile, option or option value.
@@ -195,12 +195,12 @@ def load(stage=1, seed=None, time_limit=DEFAULT_TIME_LIMIT, profile="ideal", **o
     if problem := time_limit_problem(time_limit):
         raise ValueError(problem)
     decision_limit = options.pop("decision_limit", None)
-    profile_options = resolve_env_profile(
+    loop = resolve_env_profile(
         profile, **{k: options.pop(k) for k in PROFILE_OPTIONS if k in options}
     )
     task_options = _check_task_options(options)
-    physics = Physics.from_xml_string(get_model_xml(stage, profile_options["beam_layout"]))
-    task = Navigation(stage=stage, random=seed, **task_options, **profile_options)
+    physics = Physics.from_xml_string(get_model_xml(stage, loop.beam_layout))
+    task = Navigation(stage=stage, random=seed, loop=loop, **task_options)
     return NavigationEnvironment(physics, task, time_limit, decision_limit)
 
 
@@ -508,14 +508,7 @@ class Navigation(base.Task):
         goal_radius,
         collision_range,
         random=None,
-        compute_latency=0.0,
-        latency_jitter=0.0,
-        beam_layout="uniform",
-        near_range="clip",
-        collision_rule="contact_or_range",
-        wheel_acceleration=0.0,
-        odometry="wheel",
-        stop_on_goal=False,
+        loop=None,
     ):
         super().__init__(random=random)
         self.stage = stage
@@ -524,34 +517,13 @@ class Navigation(base.Task):
         self.goal_reward = goal_reward
         self.goal_radius = goal_radius
         self.collision_range = collision_range
-        profile = resolve_env_profile(
-            "ideal",
-            compute_latency=compute_latency,
-            latency_jitter=latency_jitter,
-            beam_layout=beam_layout,
-            near_range=near_range,
-            collision_rule=collision_rule,
-            wheel_acceleration=wheel_acceleration,
-            odometry=odometry,
-            stop_on_goal=stop_on_goal,
-        )
-        self.options = profile
-        """The resolved profile options (a dict of PROFILE_OPTIONS)."""
-        self.compute_latency = profile["compute_latency"]
-        self.latency_jitter = profile["latency_jitter"]
-        self.beam_layout = profile["beam_layout"]
-        self.near_range = profile["near_range"]
-        self.collision_rule = profile["collision_rule"]
-        self.wheel_acceleration = profile["wheel_acceleration"]
-        self.odometry_source = profile["odometry"]
-        self.stop_on_goal = profile["stop_on_goal"]
-        # The exact ideal step (one physics call per tick) wherever nothing needs substeps.
-        self._synchronous = (
-            self.compute_latency == 0.0
-            and self.latency_jitter == 0.0
-            and self.wheel_acceleration == 0.0
-            and self.odometry_source == "wheel"
-        )
+        if loop is None:
+            loop = ENV_PROFILES["ideal"]
+        if not isinstance(loop, LoopOptions):
+            raise TypeError(f"loop must be a LoopOptions (resolve_env_profile), got {loop!r}")
+        self.loop = loop
+        """The resolved profile options (`LoopOptions`): timing, sensing and actuation."""
+        self._synchronous = loop.synchronous
         self._raw = np.empty(NUM_BEAMS)
         self._scan = np.empty(NUM_BEAMS)
         self._pending_start = None
@@ -640,16 +612,14 @@ class Navigation(base.Task):
             physics.step(n_sub_steps)
             return 1
         a = _check_action(action)
-        latency = self.compute_latency
-        if self.latency_jitter > 0.0:
-            latency = float(
-                self.random.uniform(latency - self.latency_jitter, latency + self.latency_jitter)
-            )
+        latency, jitter = self.loop.compute_latency, self.loop.latency_jitter
+        if jitter > 0.0:
+            latency = float(self.random.uniform(latency - jitter, latency + jitter))
         s = s0 = ticks * n_sub_steps
         s_apply = s0 + int(round(latency / PHYSICS_TIMESTEP))
         end_tick = s_apply // n_sub_steps + 1
         s_end = end_tick * n_sub_steps
-        wheel_odometry = self.odometry_source == "wheel"
+        wheel_odometry = self.loop.odometry == "wheel"
         # Odometry messages: the true pose at each 30 Hz tick strictly before the scan.
         pose = self.odometry.copy()
         applied = False
@@ -678,15 +648,15 @@ class Navigation(base.Task):
         self._action = action
         left, right = _WHEEL_SPEEDS[action]
         self._rim_target[:] = (left * WHEEL_RADIUS, right * WHEEL_RADIUS)
-        if self.wheel_acceleration == 0.0:
+        if self.loop.wheel_acceleration == 0.0:
             physics.set_wheel_speeds(left, right)
 
     def _controller_update(self, physics):
         # gazebo_ros_diff_drive: the wheel rim speed command moves towards the target by at
         # most wheelAcceleration / updateRate per update (a rate limit on the set-point).
-        if self.wheel_acceleration == 0.0:
+        if self.loop.wheel_acceleration == 0.0:
             return
-        limit = self.wheel_acceleration / DIFF_DRIVE_RATE
+        limit = self.loop.wheel_acceleration / DIFF_DRIVE_RATE
         step = np.clip(self._rim_target - self._rim_speed, -limit, limit)
         self._rim_speed += step
         physics.set_wheel_speeds(*(self._rim_speed / WHEEL_RADIUS))
@@ -694,15 +664,15 @@ class Navigation(base.Task):
     def _stop(self, physics):
         # setReward publishes a zero Twist after a goal: the robot stops until the next command.
         self._rim_target[:] = 0.0
-        if self.wheel_acceleration == 0.0:
+        if self.loop.wheel_acceleration == 0.0:
             physics.set_wheel_speeds(0.0, 0.0)
 
     def after_step(self, physics):
-        if self.odometry_source == "wheel":
+        if self.loop.odometry == "wheel":
             self._update_odometry(physics)
         self.goal_reached = False
         raw = physics.lidar_raw(self._raw)
-        if self.collision_rule == "contact_or_range":
+        if self.loop.collision_rule == "contact_or_range":
             collided = float(raw.min()) < self.collision_range or physics.hazard_contact()
             self._read_scan(physics, raw)
         else:
@@ -720,7 +690,7 @@ class Navigation(base.Task):
             self._reward = self.goal_reward
             self._respawn_goal(physics)
             self._update_goal_terms()
-            if self.stop_on_goal:
+            if self.loop.stop_on_goal:
                 self._stop(physics)
             return
         self._update_goal_terms()
@@ -752,7 +722,7 @@ class Navigation(base.Task):
         else:
             np.copyto(scan, raw)
         near = None
-        if self.near_range == "no_hit":
+        if self.loop.near_range == "no_hit":
             # Gazebo's rays start at the minimum range: nearer surfaces are not hit.
             near = scan < LIDAR_MIN_RANGE
         if self.lidar_noise > 0.0:
@@ -796,7 +766,7 @@ class Navigation(base.Task):
         dy = float(self.goal[1]) - y
         self._heading = _wrap(math.atan2(dy, dx) - yaw)
         self._distance = math.hypot(dx, dy)
-        if self.odometry_source == "ground_truth_30hz":
+        if self.loop.odometry == "ground_truth_30hz":
             # ROBOTIS getOdometry / getState round heading and distance to 2 decimals.
             self._heading = round(self._heading, 2)
             self._distance = round(self._distance, 2)
@@ -806,7 +776,7 @@ class Navigation(base.Task):
         dx = float(self.goal[0]) - float(self.odometry[0])
         dy = float(self.goal[1]) - float(self.odometry[1])
         distance = math.hypot(dx, dy)
-        if self.odometry_source == "ground_truth_30hz":
+        if self.loop.odometry == "ground_truth_30hz":
             distance = round(distance, 2)  # ROBOTIS getGoalDistace
         self.goal_distance = max(distance, self.goal_radius, 1e-3)
 
