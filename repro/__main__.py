@@ -83,14 +83,22 @@ def parse_positive_list(text: str) -> list[int]:
     return values
 
 
-def positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int, expected: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        value = low - 1
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _int_at_least(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    return _int_at_least(text, 0, "an integer >= 0")
 
 
 def case_count(text: str) -> int:
@@ -222,11 +230,11 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
         "--update",
         # repro.agents.update.BACKENDS, not imported: the CLI starts without torch
         choices=["autograd", "fused", "flat", "auto"],
+        default="autograd",
         help="the gradient step: autograd (default, the reference), fused (one compiled "
         "function, ~1.4x for the GRU, 2x for the MLP; rounds differently), flat (opt-in: the "
         "fused step over one flat buffer, one forward for both networks; rounds differently "
-        "again) or auto (fused where it compiles; never flat); sets REPRO_UPDATE for the "
-        "grid's workers",
+        "again) or auto (fused where it compiles; never flat); the grid's workers use it too",
     )
     p.add_argument(
         "--force-restart",
@@ -241,12 +249,6 @@ def check_environment() -> None:
     would otherwise fail deep inside an import or a worker, with a traceback."""
     import os
 
-    update = os.environ.get("REPRO_UPDATE")
-    if update is not None:
-        from repro.agents.update import BACKENDS
-
-        if update not in BACKENDS:
-            raise UsageError(f"REPRO_UPDATE={update!r}: expected one of {', '.join(BACKENDS)}")
     if "MUJOCO_GL" in os.environ:
         try:
             import mujoco  # noqa: F401  (checks MUJOCO_GL at import)
@@ -479,16 +481,6 @@ def speedup(text: str) -> float:
     return value
 
 
-def non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
 def _add_watch_args(p: argparse.ArgumentParser) -> None:
     """The options of record and view: which policy, which evaluation cases, how fast."""
     who = p.add_mutually_exclusive_group(required=True)
@@ -620,7 +612,7 @@ def cmd_record(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from repro.record import has_display
+    from repro.env import has_display
 
     if not has_display():
         print(
@@ -647,10 +639,6 @@ def main(argv: list[str] | None = None) -> int:
     previous = lifecycle.install()  # SIGINT, SIGTERM, SIGHUP: one line, exit 130, 143, 129
     try:
         args = parser.parse_args(argv)
-        if getattr(args, "update", None):
-            import os
-
-            os.environ["REPRO_UPDATE"] = args.update  # train() and the grid's workers read it
         check_environment()
         return COMMANDS[args.command](args)
     except (ConfigError, UsageError) as e:
@@ -686,6 +674,7 @@ def cmd_train(args) -> int:
             raise UsageError(str(e)) from None
     import torch
 
+    from repro import runs
     from repro.train import train
 
     torch.set_num_threads(1)
@@ -694,6 +683,7 @@ def cmd_train(args) -> int:
         args.seeds,
         args.out,
         device=check_device(args.device),
+        update=args.update,
         progress=not args.no_progress,
         force_restart=args.force_restart,
         tensorboard=args.tensorboard,
@@ -701,7 +691,7 @@ def cmd_train(args) -> int:
     for d in dirs:
         print(d)
     for d in dirs:
-        print(training_summary(d))
+        print(runs.training_summary(d))
     if args.tensorboard:
         from repro.tensorboard_log import export_run, run_log_dir
 
@@ -727,8 +717,9 @@ def cmd_evaluate(args) -> int:
     import torch
 
     from repro import artifacts, numerics
-    from repro.evaluate import evaluate_model, make_cases, summarize
+    from repro.evaluate import evaluate_model, make_cases
     from repro.runs import load_run_checkpoint, require_checkpoint, verify_recorded
+    from repro.schema import summarize_evaluation
 
     torch.set_num_threads(1)
     device = check_device(args.device)
@@ -755,7 +746,7 @@ def cmd_evaluate(args) -> int:
         "csv_sha256": artifacts.atomic_write_csv(out, results),
     }
     artifacts.atomic_write_json(out.with_suffix(".json"), spec)
-    s = summarize(results)
+    s = summarize_evaluation(results)
     held = f"skip {skip}" + ("" if skip == own_skip else f", not its own {own_skip}")
     print(
         f"{config.method} seed {meta['seed']} checkpoint {args.checkpoint} ({held}): "
@@ -783,14 +774,6 @@ def _repository_data() -> Path | None:
     return data if (root / "pyproject.toml").is_file() and data.is_dir() else None
 
 
-def cache_dir() -> Path:
-    """~/.cache/repro (or $XDG_CACHE_HOME/repro): outputs that are not committed data."""
-    import os
-
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "repro"
-
-
 def default_evaluation_path(args, other_skip: bool = False) -> Path:
     """<run>/evaluations/eval_<ckpt>_<n>.csv (``_skip<k>`` before ``.csv`` when evaluated with
     another skip than the run's own); for a run in the repository's committed data/, the
@@ -800,39 +783,13 @@ def default_evaluation_path(args, other_skip: bool = False) -> Path:
     data = _repository_data()
     run = Path(args.run).resolve()
     if data is not None and run.is_relative_to(data):
-        return cache_dir() / "evaluations" / run.relative_to(data.parent) / name
+        return layout.cache_dir() / "evaluations" / run.relative_to(data.parent) / name
     return Path(args.run) / "evaluations" / name
-
-
-def training_summary(run_dir) -> str:
-    """One line from a run's episodes.csv and timing.csv: episodes, goals per episode and
-    collisions over the last 100 episodes, wall time."""
-    import csv
-
-    run_dir = Path(run_dir)
-    with open(run_dir / "episodes.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    wall = float("nan")
-    timing = run_dir / "timing.csv"
-    if timing.is_file():
-        with open(timing, newline="") as f:
-            times = list(csv.DictReader(f))
-        if times:
-            wall = float(times[-1]["wall_s"])
-    last = rows[-100:]
-    goals = sum(float(r["goals_reached"]) for r in last) / max(len(last), 1)
-    collisions = sum(int(float(r["collided"])) for r in last)
-    minutes, seconds = divmod(wall, 60) if wall == wall else (float("nan"), float("nan"))
-    clock = f"{int(minutes)} min {seconds:.0f} s" if wall == wall else "n/a"
-    return (
-        f"{run_dir}: {len(rows)} episodes; last {len(last)}: {goals:.2f} goals/episode, "
-        f"{collisions} collisions; wall time {clock}"
-    )
 
 
 def _evaluate_reference_policy(args) -> int:
     """``evaluate --policy NAME``: the Table IV protocol for a rule, not a run."""
-    from repro.config import EVAL_SEED, TaskConfig, _replace
+    from repro.config import EVAL_SEED, TaskConfig, derive_task
 
     task_options = read_config_file(args.config).get("task", {})
     if not isinstance(task_options, dict):
@@ -842,11 +799,12 @@ def _evaluate_reference_policy(args) -> int:
     for name in ("stage", "profile"):
         if getattr(args, name) is not None:
             task_options[name] = getattr(args, name)
-    task = _replace(TaskConfig(), task_options, "task")
+    task = derive_task(TaskConfig(), task_options)
     if not args.out:
         raise UsageError("--policy needs --out FILE (where to write the evaluation CSV)")
     from repro import artifacts
-    from repro.evaluate import evaluate, make_cases, reference_policy, summarize
+    from repro.evaluate import evaluate, make_cases, reference_policy
+    from repro.schema import summarize_evaluation
 
     if args.eval_skip is not None:
         raise UsageError("--eval-skip goes with --run; a reference policy takes --skip K")
@@ -855,7 +813,7 @@ def _evaluate_reference_policy(args) -> int:
     policy = reference_policy(args.policy, task, args.skip)
     results, _paths = evaluate(policy, task, cases, EVAL_SEED)
     artifacts.atomic_write_csv(Path(args.out), results)
-    s = summarize(results)
+    s = summarize_evaluation(results)
     time_to_goal = format_time_to_goal(s["time_to_goal_s"])
     print(
         f"{args.policy} (skip {args.skip}, not learned): success rate {s['success_rate']:.2f}, "
@@ -906,6 +864,7 @@ def cmd_reproduce(args) -> int:
             if v is not None
         },
         progress=not args.no_progress,
+        update=args.update,
     )
     if failures:
         print(f"{len(failures)} run group(s) failed:", file=sys.stderr)

@@ -147,6 +147,15 @@ def _manifest_problem(manifest) -> str | None:
     return None
 
 
+def read_json(path: Path, what: str = "") -> object:
+    """``path``'s JSON; unreadable (I/O, syntax, nested too deeply) raises CorruptFileError
+    naming it (``what``, e.g. "manifest", says what the file should have been)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError, RecursionError) as e:
+        raise CorruptFileError(f"{path}: unreadable{' ' + what if what else ''} ({e})") from e
+
+
 def read_manifest(run_dir: str | os.PathLike) -> dict | None:
     """The run's manifest, or None when there is none (an unfinished run); a manifest that
     is unreadable, of another format, changed (``SELF_CHECKSUM``) or of the wrong shape
@@ -154,10 +163,7 @@ def read_manifest(run_dir: str | os.PathLike) -> dict | None:
     path = Path(run_dir) / MANIFEST
     if not path.exists():
         return None
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError) as e:
-        raise CorruptFileError(f"{path}: unreadable manifest ({e})") from e
+    manifest = read_json(path, "manifest")
     if problem := _manifest_problem(manifest):
         raise CorruptFileError(f"{path}: {problem}")
     return manifest

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from repro import artifacts, layout, lifecycle, numerics
-from repro.config import EVAL_SEED, TaskConfig, task_dict
+from repro.config import EVAL_SEED, TaskConfig, derive_task, task_dict
 from repro.schema import ENV_PROFILE_OPTIONS, REFERENCE_RULES
 
 ROS_GAZEBO_LATENCIES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
@@ -123,9 +123,9 @@ def conditions() -> list[Condition]:
     return out
 
 
-# The TaskConfig fields that define a training regime (stage and control loop). A condition
-# sets them from the ideal task's defaults and its own fields, never from the trained run.
-REGIME_DEFAULTS = {"stage": 1, "profile": "ideal", **{k: None for k in ENV_PROFILE_OPTIONS}}
+# The regime a condition's task starts from (stage and control loop; ``derive_task`` resets
+# the profile's options): never the trained run's.
+REGIME_DEFAULTS = {"stage": 1, "profile": "ideal"}
 
 
 def evaluation_task(condition: Condition, base: TaskConfig) -> TaskConfig:
@@ -134,7 +134,7 @@ def evaluation_task(condition: Condition, base: TaskConfig) -> TaskConfig:
     a condition without a task (``WITHOUT_SKIPPING``) evaluates in ``base`` itself."""
     if condition.task is None:
         return base
-    return dataclasses.replace(base, **{**REGIME_DEFAULTS, **condition.task})
+    return derive_task(base, {**REGIME_DEFAULTS, **condition.task})
 
 
 @dataclass(frozen=True)

@@ -323,27 +323,10 @@ class AgentConfig:
         return any(getattr(self, n) != defaults[n].default for n in ROBOTIS_AGENT_FIELDS)
 
 
-# One agent, one config per method (names, labels and order: repro.schema). The paper's three
-# methods first; then the ablations (not in the paper), each changing one thing of a parent
-# method to say where an effect comes from (ABLATION_PARENTS; a test checks that the configs
-# differ in exactly those fields).
+# One agent config per method, from its fields in repro.schema.METHOD_FIELDS (names,
+# labels, order and the ablations' parents live there).
 METHODS: dict[str, AgentConfig] = {
-    "dqn": AgentConfig(network="mlp", history=1, action_skip=1),
-    "dqn_gru": AgentConfig(network="gru", history=4, action_skip=1),
-    "dqn_gru_skip": AgentConfig(network="gru", history=4, action_skip=10),
-    # dropout alone: dqn without its ROBOTIS dropout
-    "dqn_nodrop": AgentConfig(network="mlp", history=1, action_skip=1, dropout=0.0),
-    # history without recurrence: the 4 observations stacked into the MLP (104 inputs)
-    "dqn_stack": AgentConfig(network="mlp", history=4, action_skip=1, dropout=0.0),
-    # skipping without the GRU
-    "dqn_skip": AgentConfig(network="mlp", history=1, action_skip=10),
-}
-if tuple(METHODS) != schema.PAPER_METHODS + schema.ABLATION_METHODS:  # names live in schema
-    raise ImportError("repro.config.METHODS and repro.schema's method names disagree")
-ABLATION_PARENTS = {
-    "dqn_nodrop": ("dqn", {"dropout"}),
-    "dqn_stack": ("dqn_nodrop", {"history"}),
-    "dqn_skip": ("dqn", {"action_skip"}),
+    name: AgentConfig(**fields) for name, fields in schema.METHOD_FIELDS.items()
 }
 
 
@@ -473,7 +456,7 @@ def make_run_config(method: str, learner: str = "paper", **overrides) -> RunConf
     if "agent" in overrides:
         agent = _replace(agent, overrides.pop("agent"), "agent")
     if "task" in overrides:
-        task = _replace(task, overrides.pop("task"), "task")
+        task = derive_task(task, overrides.pop("task"))
     if isinstance(overrides.get("checkpoints"), list):
         overrides["checkpoints"] = tuple(overrides["checkpoints"])
     known = {f.name for f in dataclasses.fields(RunConfig)} - {"method", "agent", "task"}
@@ -506,6 +489,18 @@ def _replace(obj, changes: dict, what: str):
     return dataclasses.replace(obj, **changes)
 
 
+def derive_task(base: TaskConfig, changes: dict) -> TaskConfig:
+    """``base`` with ``changes`` ({TaskConfig field: value}), validated as any TaskConfig:
+    the one way a task is derived (a config file and the CLI's flags, ``record``'s and
+    ``evaluate``'s --stage/--profile, a sweep condition). A ``profile`` among the changes
+    brings its own loop options: ``base``'s overrides of them are dropped unless
+    ``changes`` gives them too."""
+    _check(isinstance(changes, dict), f"task must be a JSON object of options, got {changes!r}")
+    if "profile" in changes:
+        changes = {**dict.fromkeys(ENV_PROFILE_OPTIONS), **changes}
+    return _replace(base, changes, "task")
+
+
 def run_config_from_dict(d: dict) -> RunConfig:
     """Inverse of ``RunConfig.to_dict`` (e.g. from a manifest or a config file)."""
     d = dict(d)
@@ -516,5 +511,5 @@ def run_config_from_dict(d: dict) -> RunConfig:
     if agent is not None:
         cfg = dataclasses.replace(cfg, agent=_replace(AgentConfig(), agent, "agent"))
     if task is not None:
-        cfg = dataclasses.replace(cfg, task=_replace(TaskConfig(), task, "task"))
+        cfg = dataclasses.replace(cfg, task=derive_task(TaskConfig(), task))
     return cfg

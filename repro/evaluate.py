@@ -102,16 +102,16 @@ def evaluate(
             action = policy(nav.flatten_observation(ts.observation))
         ok = outcome == "success"
         results.append(
-            (
-                case,
-                goal[0],
-                goal[1],
-                float(np.hypot(goal[0] - start[0], goal[1] - start[1])),
-                int(ok),
-                int(outcome == "collision"),
-                env.elapsed_time() if ok else np.nan,
-                steps,
-            )
+            {
+                "case": case,
+                "goal_x": goal[0],
+                "goal_y": goal[1],
+                "goal_distance_m": float(np.hypot(goal[0] - start[0], goal[1] - start[1])),
+                "success": int(ok),
+                "collided": int(outcome == "collision"),
+                "time_to_goal_s": env.elapsed_time() if ok else np.nan,
+                "steps": steps,
+            }
         )
     return (
         pd.DataFrame(results, columns=list(schema.EVAL_COLUMNS)),
@@ -143,15 +143,3 @@ def evaluate_model(
     skip = config.agent.action_skip if action_skip is None else action_skip
     policy = GreedyPolicy(net, config.agent.history, skip)
     return evaluate(policy, config.task, cases, config.eval_seed)
-
-
-def summarize(results: pd.DataFrame) -> dict:
-    """Success rate and mean time to goal of one evaluation (the Table IV numbers)."""
-    ok = results["success"] == 1
-    return {
-        "success_rate": float(ok.mean()),
-        "time_to_goal_s": float(results.loc[ok, "time_to_goal_s"].mean())
-        if ok.any()
-        else float("nan"),
-        "collision_rate": float(results["collided"].mean()),
-    }

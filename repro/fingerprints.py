@@ -174,11 +174,11 @@ def run_entry(regime: str, method: str, update: str, learner: str = "paper") -> 
             raise RuntimeError("the tiny run finished without stopping at its snapshot")
         except _Pause:
             pass
-        replay = _hash_replays([d / "snapshot" for d in dirs])
+        replay = _hash_replays([d / layout.SNAPSHOT for d in dirs])
         train(config, list(SEEDS), tmp, progress=False, update=update)
-        episodes = [pd.read_csv(d / "episodes.csv") for d in dirs]
+        episodes = [pd.read_csv(d / layout.EPISODES) for d in dirs]
         hashes = {
-            "episodes": _hash_files([d / "episodes.csv" for d in dirs]),
+            "episodes": _hash_files([d / layout.EPISODES for d in dirs]),
             "evaluation": _hash_files(
                 [f(d, EPISODES) for d in dirs for f in (layout.eval_path, layout.paths_path)]
             ),

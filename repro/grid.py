@@ -184,7 +184,7 @@ def fresh_compiler_state(group_size: int) -> None:
     config.recompile_limit = max(config.recompile_limit, group_size + 8)
 
 
-def _worker(job: Job, out: str, device: str, messages) -> None:
+def _worker(job: Job, out: str, device: str, update: str, messages) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -193,14 +193,22 @@ def _worker(job: Job, out: str, device: str, messages) -> None:
     def report(method, seed, episode):
         messages.put(("episode", method, seed, episode))
 
-    train(job.config, list(job.seeds), out, device=device, progress=False, on_episode=report)
+    train(
+        job.config,
+        list(job.seeds),
+        out,
+        device=device,
+        update=update,
+        progress=False,
+        on_episode=report,
+    )
 
 
 def _run_job(
-    job: Job, out: str, device: str, messages, parent: int | None = None
+    job: Job, out: str, device: str, update: str, messages, parent: int | None = None
 ) -> tuple[str, str | None]:
     try:
-        _worker(job, out, device, messages)
+        _worker(job, out, device, update, messages)
         return job.name, None
     except lifecycle.Interrupted as e:
         if parent is not None and not lifecycle.parent_alive(parent):
@@ -220,21 +228,23 @@ def run_grid(
     group_size: int | None = None,
     slurm: dict | None = None,
     progress: bool = True,
+    update: str = "autograd",
 ) -> list[str]:
-    """Train every (method, seed); return the failures (empty when all finished)."""
+    """Train every (method, seed) with the gradient step ``update`` (``train``'s); return
+    the failures (empty when all finished)."""
     out = Path(out)
     work = plan(configs, seeds, jobs, out, group_size)
     total_eps = sum(j.config.episodes * len(j.seeds) for j in work)
     if not work:
         return []
     if executor == "local":
-        return _run_local(work, out, jobs, device, total_eps, progress)
+        return _run_local(work, out, jobs, device, update, total_eps, progress)
     if executor in ("slurm", "submitit-local"):
-        return _run_submitit(work, out, device, executor, slurm or {})
+        return _run_submitit(work, out, device, update, executor, slurm or {})
     raise ValueError(f"unknown executor {executor!r}; choose local, slurm or submitit-local")
 
 
-def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
+def _run_local(work, out, jobs, device, update, total_eps, progress) -> list[str]:
     from multiprocessing.managers import SyncManager
 
     from tqdm import tqdm
@@ -260,7 +270,7 @@ def _run_local(work, out, jobs, device, total_eps, progress) -> list[str]:
         while queued or active:
             while queued and len(active) < jobs:
                 job, pool = queued.pop(0), _group_pool(ctx)
-                future = pool.submit(_run_job, job, str(out), device, messages, os.getpid())
+                future = pool.submit(_run_job, job, str(out), device, update, messages, os.getpid())
                 active[future] = (job, pool)
             try:
                 while True:
@@ -313,7 +323,7 @@ def _outcome(future, job: Job) -> tuple[str, str | None]:
         return job.name, "its worker process died (killed or out of memory); rerun to resume"
 
 
-def _run_submitit(work, out, device, executor, slurm) -> list[str]:
+def _run_submitit(work, out, device, update, executor, slurm) -> list[str]:
     try:
         import submitit
     except ImportError:
@@ -335,7 +345,7 @@ def _run_submitit(work, out, device, executor, slurm) -> list[str]:
     else:
         ex = submitit.LocalExecutor(folder=folder)
         ex.update_parameters(timeout_min=slurm.get("time", SLURM_DEFAULTS["time"]))
-    handles = [(j, ex.submit(_submitit_entry, j, str(out), device)) for j in work]
+    handles = [(j, ex.submit(_submitit_entry, j, str(out), device, update)) for j in work]
     failures = []
     for job, handle in handles:
         try:
@@ -345,11 +355,11 @@ def _run_submitit(work, out, device, executor, slurm) -> list[str]:
     return failures
 
 
-def _submitit_entry(job: Job, out: str, device: str) -> str:
+def _submitit_entry(job: Job, out: str, device: str, update: str) -> str:
     import torch
 
     torch.set_num_threads(1)
     fresh_compiler_state(len(job.seeds))
     start = time.perf_counter()
-    train(job.config, list(job.seeds), out, device=device, progress=False)
+    train(job.config, list(job.seeds), out, device=device, update=update, progress=False)
     return f"{job.name} finished in {time.perf_counter() - start:.0f} s"

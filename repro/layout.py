@@ -20,6 +20,7 @@ content, and it imports nothing heavy (the report and the CLI import it before t
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,6 +71,18 @@ def parse_regime(name: str) -> tuple[str, int] | None:
     if m is None or m.group(1) not in schema.ENV_PROFILES or m.group(2) == "1":
         return None
     return m.group(1), int(m.group(2) or 1)
+
+
+def regime_title(name: str) -> str:
+    """A regime directory's name as a reader's column header: what the regime's task is."""
+    if name == ROBOTIS_SCREEN:
+        return "paper's loop, stage 1, ROBOTIS learner (screen)"
+    regime = parse_regime(name)
+    if regime is None:
+        return name
+    profile, stage = regime
+    loop = "ideal task" if profile == "ideal" else "paper's loop"
+    return f"{loop}, stage {stage}" + (" (obstacles)" if stage != 1 else "")
 
 
 def regime_dir(data: str | Path, profile: str = MAIN_PROFILE, stage: int = MAIN_STAGE) -> Path:
@@ -253,3 +266,10 @@ def grid_at(path: str | Path) -> Grid:
     regime = parse_regime(path.name)
     is_regime = regime is not None and regime != (MAIN_PROFILE, MAIN_STAGE)
     return Grid(path, REGIME if is_regime else MAIN)
+
+
+# -- outside data/ ----------------------------------------------------------------------------
+def cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/repro`` (default ``~/.cache/repro``): outputs that are not committed
+    data (evaluations of committed runs, inductor's compiled code)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "repro"

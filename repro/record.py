@@ -138,11 +138,11 @@ def policy_source(
 
 
 def with_task_overrides(task, stage: int | None = None, profile: str | None = None):
-    """``task`` with another stage and/or env profile (validated as any TaskConfig)."""
-    from repro.config import _replace
+    """``task`` with another stage and/or env profile (``config.derive_task``)."""
+    from repro.config import derive_task
 
     changes = {k: v for k, v in (("stage", stage), ("profile", profile)) if v is not None}
-    return _replace(task, changes, "task") if changes else task
+    return derive_task(task, changes) if changes else task
 
 
 def play(
@@ -458,12 +458,6 @@ def record(
 
 
 # The live viewer.
-def has_display() -> bool:
-    if sys.platform.startswith("linux") or "bsd" in sys.platform:
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True
-
-
 def view(
     source: Source, cases: Sequence[int], speedup: float = 1.0, keep_open: bool = True
 ) -> list[Frame]:

@@ -132,7 +132,7 @@ def _recorded(directory: Path) -> tuple[str, dict | None, dict | None]:
     if has_snapshot(directory):
         state = _read_snapshot(snapshot_dir(directory))
         return "partial", json.loads(state["config"]), state
-    path = directory / "config.json"
+    path = directory / layout.CONFIG
     if path.exists():
         try:
             return "partial", json.loads(path.read_text()), None
@@ -383,9 +383,9 @@ def load_run_checkpoint(
     if manifest is not None:
         artifacts.check_place(directory, manifest, directory / artifacts.MANIFEST)
         stored = manifest.get("config")
-    elif (directory / "config.json").exists():
+    elif (directory / layout.CONFIG).exists():
         try:
-            stored = json.loads((directory / "config.json").read_text())
+            stored = json.loads((directory / layout.CONFIG).read_text())
         except (OSError, ValueError) as e:
             raise artifacts.CorruptFileError(f"{directory / 'config.json'}: unreadable") from e
     config, net, meta = load_checkpoint(path, device=device)
@@ -424,12 +424,40 @@ def verify_recorded(directory: Path, name: str) -> None:
 
 
 # -- logs and the manifest --------------------------------------------------------------------
+
+
+def training_summary(run_dir) -> str:
+    """One line from a run's episodes.csv and timing.csv: episodes, goals per episode and
+    collisions over the last 100 episodes, wall time."""
+    import csv
+
+    run_dir = Path(run_dir)
+    with open(run_dir / layout.EPISODES, newline="") as f:
+        rows = list(csv.DictReader(f))
+    wall = float("nan")
+    timing = run_dir / layout.TIMING
+    if timing.is_file():
+        with open(timing, newline="") as f:
+            times = list(csv.DictReader(f))
+        if times:
+            wall = float(times[-1]["wall_s"])
+    last = rows[-100:]
+    goals = sum(float(r["goals_reached"]) for r in last) / max(len(last), 1)
+    collisions = sum(int(float(r["collided"])) for r in last)
+    minutes, seconds = divmod(wall, 60) if wall == wall else (float("nan"), float("nan"))
+    clock = f"{int(minutes)} min {seconds:.0f} s" if wall == wall else "n/a"
+    return (
+        f"{run_dir}: {len(rows)} episodes; last {len(last)}: {goals:.2f} goals/episode, "
+        f"{collisions} collisions; wall time {clock}"
+    )
+
+
 def write_logs(directory: Path, rows: list, timing: list) -> None:
     artifacts.atomic_write_csv(
-        directory / "episodes.csv", pd.DataFrame(rows, columns=list(schema.EPISODE_COLUMNS))
+        directory / layout.EPISODES, pd.DataFrame(rows, columns=list(schema.EPISODE_COLUMNS))
     )
     artifacts.atomic_write_csv(
-        directory / "timing.csv", pd.DataFrame(timing, columns=list(schema.TIMING_COLUMNS))
+        directory / layout.TIMING, pd.DataFrame(timing, columns=list(schema.TIMING_COLUMNS))
     )
 
 
@@ -498,7 +526,7 @@ def finish(
     is {name: sha256} of the checkpoint files as the run wrote them: the manifest certifies
     only those bytes."""
     write_logs(directory, rows, timing)
-    names = ["episodes.csv"] + checkpoint_files(config.checkpoints)
+    names = [layout.EPISODES] + checkpoint_files(config.checkpoints)
     missing = sorted(set(names[1:]) - set(written))
     if missing:
         raise artifacts.CorruptFileError(
@@ -574,7 +602,7 @@ def save_snapshot(
         "episode": len(rows),
         "agent": agent_state,
         "task": _encode_arrays(env_state),
-        "rows": rows,
+        "rows": [tuple(r[c] for c in schema.EPISODE_COLUMNS) for r in rows],  # as in the CSV
         "timing": timing,
         "chunks": chunks,
         "replay_transitions": len(replay),
@@ -654,7 +682,7 @@ def load_snapshot(directory: Path, config: RunConfig, replay, update: str | None
     return {
         "agent": state["agent"],
         "env": _decode_arrays(state["task"]),
-        "rows": [tuple(r) for r in state["rows"]],
+        "rows": [dict(zip(schema.EPISODE_COLUMNS, r, strict=True)) for r in state["rows"]],
         "timing": [tuple(r) for r in state["timing"]],
         "files": _written_files(directory, config, state),
     }

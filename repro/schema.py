@@ -9,6 +9,8 @@ from __future__ import annotations
 import numbers
 from dataclasses import dataclass, fields, replace
 
+import numpy as np
+
 # -- the task ---------------------------------------------------------------------------------
 CONTROL_TIMESTEP = 0.2
 """Seconds of simulated time per control step: one 5 Hz LiDAR frame. [ROBOTIS]"""
@@ -60,10 +62,29 @@ FIRST_GOAL = (0.6, 0.0)
 NETWORKS = ("mlp", "gru")
 """The network kinds a method may name (``AgentConfig.network``); each is implemented once,
 in ``repro.agents.networks.ARCHITECTURES`` (tested to hold exactly these)."""
+METHOD_FIELDS = {
+    # the paper's three methods, in the order its tables list them
+    "dqn": {"network": "mlp", "history": 1, "action_skip": 1},
+    "dqn_gru": {"network": "gru", "history": 4, "action_skip": 1},
+    "dqn_gru_skip": {"network": "gru", "history": 4, "action_skip": 10},
+    # the ablations (not in the paper), each changing one thing of a parent method
+    # (ABLATION_PARENTS) to say where an effect comes from
+    "dqn_nodrop": {"network": "mlp", "history": 1, "action_skip": 1, "dropout": 0.0},
+    "dqn_stack": {"network": "mlp", "history": 4, "action_skip": 1, "dropout": 0.0},
+    "dqn_skip": {"network": "mlp", "history": 1, "action_skip": 10},
+}
+"""Every method: the ``repro.config.AgentConfig`` fields it sets (the rest are defaults).
+A new method that combines existing fields is one entry here (and a label below)."""
 PAPER_METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
 """The paper's three methods, in the order its tables list them (``make reproduce``)."""
-ABLATION_METHODS = ("dqn_nodrop", "dqn_stack", "dqn_skip")
+ABLATION_METHODS = tuple(m for m in METHOD_FIELDS if m not in PAPER_METHODS)
 """Ablations, not in the paper (``make ablations``): each isolates one change."""
+ABLATION_PARENTS = {
+    "dqn_nodrop": ("dqn", {"dropout"}),  # dropout alone: dqn without its ROBOTIS dropout
+    "dqn_stack": ("dqn_nodrop", {"history"}),  # history without recurrence: 4 stacked (104)
+    "dqn_skip": ("dqn", {"action_skip"}),  # skipping without the GRU
+}
+"""Each ablation's parent method and the fields it changes (a test checks exactly these)."""
 METHOD_LABELS = {
     "dqn": "DQN alone",
     "dqn_gru": "DQN + GRU",
@@ -133,6 +154,28 @@ EVAL_COLUMNS = (
 """``eval_<n>.csv``: one row per evaluation case (Table IV)."""
 PATH_COLUMNS = ("case", "step", "x", "y")
 """``paths_<n>.csv``: the true robot position at every step of every evaluation case."""
+
+
+def summarize_evaluation(results) -> dict:
+    """The Table IV numbers of one evaluation (a frame of ``EVAL_COLUMNS``): cases,
+    successes, success_rate, time_to_goal_s (the mean over successful cases; NaN when none
+    succeeded), collision_rate and timeout_rate (neither success nor collision). The one
+    summary: the CLI, the report and the conditions sweep all read it."""
+    success = results["success"].to_numpy(dtype=float) == 1
+    collided = results["collided"].to_numpy(dtype=float) == 1
+    times = results["time_to_goal_s"].to_numpy(dtype=float)[success]
+    times = times[np.isfinite(times)]
+    cases = len(success)
+    nan = float("nan")
+    return {
+        "cases": cases,
+        "successes": int(success.sum()),
+        "success_rate": float(success.sum() / cases) if cases else nan,
+        "time_to_goal_s": float(times.mean()) if times.size else nan,
+        "collision_rate": float(collided.mean()) if cases else nan,
+        "timeout_rate": float((~success & ~collided).mean()) if cases else nan,
+    }
+
 
 # -- env profiles -----------------------------------------------------------------------------
 # Pure data and validation, so that TaskConfig can check them without importing MuJoCo.

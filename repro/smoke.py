@@ -53,7 +53,7 @@ def check_outputs(
             except Exception as e:
                 problems.append(str(e))
                 continue
-            ep = pd.read_csv(d / "episodes.csv")
+            ep = pd.read_csv(d / layout.EPISODES)
             if list(ep.columns) != list(schema.EPISODE_COLUMNS) or len(ep) != max(checkpoints):
                 problems.append(f"{d}/episodes.csv: bad columns or {len(ep)} rows")
             for c in checkpoints:
@@ -99,12 +99,11 @@ def check_conditions(root: Path) -> list[str]:
 
 def check_short_answer(path: Path) -> list[str]:
     """Both regimes side by side, the heading rule's row included."""
-    from repro.report.regimes import regime_title
 
     if not path.exists():
         return [f"missing {path}"]
     text = path.read_text()
-    header = f"| {regime_title('ideal')} | {regime_title(REGIME)} |"
+    header = f"| {layout.regime_title('ideal')} | {layout.regime_title(REGIME)} |"
     missing = [w for w in (header, "| C1 |", "heading rule (not learned)") if w not in text]
     return [f"{path}: no {w!r}" for w in missing]
 

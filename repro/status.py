@@ -50,7 +50,7 @@ def _manifest_state(run: Path) -> str | None:
 
 
 def _timing(run: Path) -> list[tuple[int, float]]:
-    path = run / "timing.csv"
+    path = run / layout.TIMING
     if not path.exists():
         return []
     rows = []
@@ -65,7 +65,7 @@ def _timing(run: Path) -> list[tuple[int, float]]:
 
 def _episodes(run: Path) -> int | None:
     try:
-        return int(json.loads((run / "config.json").read_text())["episodes"])
+        return int(json.loads((run / layout.CONFIG).read_text())["episodes"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
 

@@ -16,6 +16,8 @@ import math
 import time
 from pathlib import Path
 
+from repro import layout
+
 
 def check_available() -> None:
     """Raises RuntimeError with an install hint when tensorboard cannot be imported."""
@@ -81,9 +83,9 @@ def export_run(run_dir, log_dir) -> Path:
 
     run_dir = Path(run_dir)
     target = run_log_dir(log_dir, run_dir)
-    rows = _read(run_dir / "episodes.csv")
-    wall = {int(r["episode"]): float(r["wall_s"]) for r in _read(run_dir / "timing.csv")}
-    start = (run_dir / "episodes.csv").stat().st_mtime - max(wall.values(), default=0.0)
+    rows = _read(run_dir / layout.EPISODES)
+    wall = {int(r["episode"]): float(r["wall_s"]) for r in _read(run_dir / layout.TIMING)}
+    start = (run_dir / layout.EPISODES).stat().st_mtime - max(wall.values(), default=0.0)
     writer = SummaryWriter(log_dir=str(target))
     try:
         for row in rows:

@@ -12,7 +12,6 @@ at its own episode boundaries. The numbers in comments are Algorithm 1's lines
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -25,8 +24,8 @@ from repro import env as nav
 from repro.agents.dqn import DQNAgent, NonFiniteError
 from repro.agents.update import BACKENDS
 from repro.config import ConfigError, RunConfig
-from repro.evaluate import evaluate_model, make_cases, summarize
-from repro.schema import EPISODE_COLUMNS
+from repro.evaluate import evaluate_model, make_cases
+from repro.schema import summarize_evaluation
 
 ENV_STREAM = 3  # SeedSequence stream of the training env (the agent's are 1 and 2)
 
@@ -69,7 +68,7 @@ def train(
     device: str = "cpu",
     progress: bool = True,
     on_episode=None,
-    update: str | None = None,
+    update: str = "autograd",
     force_restart: bool = False,
     tensorboard: str | Path | None = None,
 ) -> list[Path]:
@@ -77,15 +76,14 @@ def train(
 
     ``progress`` shows a tqdm bar; ``on_episode(method, seed, episode)``, if given, is
     called after every episode (the grid's progress display). ``update`` is the gradient
-    step's implementation (``repro.agents.update``: "autograd", the default, or "fused" /
-    "auto"; default from ``$REPRO_UPDATE``, which the grid's workers inherit); the manifest
+    step's implementation (``repro.agents.update``: "autograd", the default, "fused",
+    "flat" or "auto"); the manifest
     records it, since the two round differently. Each run directory is locked
     (``runs.RunLock``) while it trains, and a run on disk of another config or numerics version
     raises ``runs.RunConflict`` unless ``force_restart`` (which moves it aside).
     ``tensorboard``, a directory, also writes each episode's and evaluation's scalars there
     live (``repro.tensorboard_log.LiveScalars``), for the runs that train now.
     """
-    update = update or os.environ.get("REPRO_UPDATE", "autograd")
     if update not in BACKENDS:
         raise ConfigError(f"the gradient step must be one of {', '.join(BACKENDS)}, got {update!r}")
     if len(set(seeds)) != len(seeds):
@@ -171,9 +169,9 @@ def _train(
                 run = batch[k]
                 evaluation = _end_episode(run, agent, k, config, cases, start)
                 if scalars is not None:
-                    scalars.episode(run.dir, dict(zip(EPISODE_COLUMNS, run.rows[-1], strict=True)))
+                    scalars.episode(run.dir, run.rows[-1])
                     if evaluation is not None:
-                        scalars.evaluation(run.dir, run.episode, summarize(evaluation))
+                        scalars.evaluation(run.dir, run.episode, summarize_evaluation(evaluation))
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(_recent(batch), refresh=False)
@@ -225,7 +223,7 @@ def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory:
         _recompute_lost_evaluations(run, config, cases, str(agent.device))
     else:
         directory.mkdir(parents=True, exist_ok=True)
-        artifacts.atomic_write_json(directory / "config.json", config.to_dict())
+        artifacts.atomic_write_json(directory / layout.CONFIG, config.to_dict())
     agent.begin_episode(k, nav.flatten_observation(env.reset().observation))  # 4
     return run
 
@@ -245,17 +243,17 @@ def _end_episode(run: SeedRun, agent: DQNAgent, k: int, config: RunConfig, cases
     evaluation's per-case results when one was made, else None."""
     task = run.env.task
     run.rows.append(
-        (
-            run.episode + 1,
-            int(agent.env_steps[k]),
-            run.env.elapsed_time(),  # simulated seconds, latency included
-            float(run.reward),
-            run.max_q / run.steps,
-            int(task.goals_reached),
-            int(bool(task.collided)),
-            float(agent.epsilon[k]),
-            run.loss_sum / run.loss_n if run.loss_n else float("nan"),
-        )
+        {
+            "episode": run.episode + 1,
+            "env_steps": int(agent.env_steps[k]),
+            "sim_time_s": run.env.elapsed_time(),  # simulated seconds, latency included
+            "total_reward": float(run.reward),
+            "mean_max_q": run.max_q / run.steps,
+            "goals_reached": int(task.goals_reached),
+            "collided": int(bool(task.collided)),
+            "epsilon": float(agent.epsilon[k]),
+            "mean_loss": run.loss_sum / run.loss_n if run.loss_n else float("nan"),
+        }
     )
     run.timing.append((run.episode, run.wall_offset + time.perf_counter() - start))
     run.reset_sums()
@@ -310,7 +308,8 @@ def _recent(batch: list[SeedRun], window: int = 100) -> str:
     rows = [r for run in batch for r in run.rows[-window:]]
     if not rows:
         return ""
-    return f"goal-reaching episodes (last {window}/seed): {np.mean([r[5] > 0 for r in rows]):.0%}"
+    reaching = np.mean([r["goals_reached"] > 0 for r in rows])
+    return f"goal-reaching episodes (last {window}/seed): {reaching:.0%}"
 
 
 def _progress_bar(config: RunConfig, batch: list[SeedRun], progress: bool):

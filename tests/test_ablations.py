@@ -5,9 +5,9 @@ import dataclasses
 import pytest
 import torch
 
-from repro.config import ABLATION_PARENTS, METHODS, make_run_config
+from repro.config import METHODS, make_run_config
 from repro.runs import make_network
-from repro.schema import ABLATION_METHODS
+from repro.schema import ABLATION_METHODS, ABLATION_PARENTS
 
 
 @pytest.mark.parametrize("method", ABLATION_METHODS)

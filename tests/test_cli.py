@@ -221,7 +221,7 @@ def test_train_ends_with_a_summary_per_seed(tmp_path, capsys):
 
 
 def test_summary_of_a_committed_run():
-    from repro.__main__ import training_summary
+    from repro.runs import training_summary
 
     line = training_summary(ROOT / "data" / "runs" / "dqn_gru_skip" / "seed0")
     assert "3000 episodes; last 100:" in line and " min " in line
@@ -352,7 +352,6 @@ def test_load_policy_holds_the_runs_skip_unless_told_another():
 @pytest.mark.skipif(not SKIP_RUN.exists(), reason="no committed skipping run")
 def test_evaluate_eval_skip_records_the_skip_it_used(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    monkeypatch.delenv("REPRO_UPDATE", raising=False)
     argv = ["evaluate", "--run", str(SKIP_RUN), "--checkpoint", "3000", "--episodes", "4"]
     assert main(argv) == 0
     assert main(argv + ["--eval-skip", "1"]) == 0

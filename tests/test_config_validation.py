@@ -200,7 +200,7 @@ def test_a_config_file_nested_too_deep_or_endless_is_one_line(content, capsys, t
 
 @pytest.mark.parametrize(
     "variable, value, expected",
-    [("REPRO_UPDATE", "bogus", "REPRO_UPDATE='bogus'"), ("MUJOCO_GL", "bogus", "MUJOCO_GL")],
+    [("MUJOCO_GL", "bogus", "MUJOCO_GL")],
 )
 def test_a_bad_environment_variable_is_one_line(variable, value, expected, capsys, tmp_path):
     import subprocess
@@ -222,3 +222,28 @@ def test_a_speedup_that_overflows_a_frame_time_is_one_line(capsys, tmp_path):
     argv = ["record", "--policy", "heading_rule", "--out", str(tmp_path / "x.gif")]
     line = _refused(argv + ["--speedup", "1e-300"], capsys)
     assert "speedup" in line and not (tmp_path / "x.gif").exists()
+
+
+def test_derive_task_is_the_one_way_a_task_changes():
+    from repro.config import TaskConfig, derive_task
+    from repro.record import with_task_overrides
+
+    slow = TaskConfig(profile="ros_gazebo", compute_latency=0.3, latency_jitter=0.0, stage=2)
+    # a stage alone keeps the loop the run trained in
+    assert derive_task(slow, {"stage": 3}) == TaskConfig(
+        profile="ros_gazebo", compute_latency=0.3, latency_jitter=0.0, stage=3
+    )
+    # a profile brings its own options, unless they are given beside it
+    assert (
+        derive_task(slow, {"profile": "ideal"}).profile_options() == TaskConfig().profile_options()
+    )
+    kept = derive_task(slow, {"profile": "ros_gazebo", "compute_latency": 0.3})
+    assert (kept.compute_latency, kept.latency_jitter) == (0.3, None)
+    # record's --stage/--profile and a sweep condition go through it
+    assert with_task_overrides(slow, profile="ros_gazebo") == TaskConfig(
+        profile="ros_gazebo", stage=2
+    )
+    with pytest.raises(ConfigError, match="unknown task option"):
+        derive_task(slow, {"stages": 2})
+    with pytest.raises(ConfigError, match="stage must be one of"):
+        derive_task(slow, {"stage": 4})

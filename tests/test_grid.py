@@ -99,4 +99,4 @@ def test_a_worker_trains_groups_past_dynamos_recompile_limit(tmp_path, monkeypat
         Job(stack, tuple(range(5))),
         Job(first, tuple(range(12))),
     ):
-        grid._worker(job, str(tmp_path), "cpu", queue.Queue())
+        grid._worker(job, str(tmp_path), "cpu", "autograd", queue.Queue())

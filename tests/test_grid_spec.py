@@ -58,9 +58,7 @@ def test_the_report_expects_each_methods_own_seeds(tmp_path):
 
 
 @pytest.mark.skipif(not (ROOT / "data" / "ros_gazebo" / "grid.json").exists(), reason="no grid")
-def test_reproduce_on_a_finished_grid_says_so_and_keeps_its_spec(tmp_path, capsys, monkeypatch):
-    # main() exports --update as REPRO_UPDATE for the grid's workers: restored after the test
-    monkeypatch.setenv("REPRO_UPDATE", "autograd")
+def test_reproduce_on_a_finished_grid_says_so_and_keeps_its_spec(tmp_path, capsys):
     data = tmp_path / "ros_gazebo"
     shutil.copytree(ROOT / "data" / "ros_gazebo", data)
     before = (data / "grid.json").read_bytes()

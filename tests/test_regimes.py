@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
+from repro.layout import regime_title
 from repro.report import mechanism, regimes, stats
-from repro.report.regimes import Regime, regime_title, rule_rows
+from repro.report.regimes import Regime, rule_rows
 
 
 def test_one_sample_matches_the_formula():

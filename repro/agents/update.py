@@ -47,6 +47,7 @@ import shutil
 import numpy as np
 import torch
 
+from repro import layout
 from repro.agents.networks import StackedQNetwork, architecture, bmm_affine
 from repro.agents.optim import StackedRMSprop
 
@@ -113,8 +114,7 @@ def _describe(backend: str, compiled: bool, options: dict | None, device) -> str
 
 def _inductor_cache() -> None:
     if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
-        root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(root, "repro", "inductor")
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(layout.cache_dir() / "inductor")
 
 
 _COMPILED: dict[tuple, object] = {}

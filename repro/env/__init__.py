@@ -7,6 +7,7 @@ constructors), `state` (`reset_to`, `get_state`, `set_state`); profile defaults 
 
 import ctypes.util
 import os
+import sys
 
 
 def _default_gl_backend():
@@ -16,6 +17,13 @@ def _default_gl_backend():
         if ctypes.util.find_library(library):
             return backend
     return "disable"
+
+
+def has_display() -> bool:
+    """Whether a window can open (a human render mode, the interactive viewer)."""
+    if sys.platform.startswith("linux") or "bsd" in sys.platform:
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
 
 
 # Headless rendering: must be chosen before dm_control (and its GL bindings) is imported.
@@ -92,6 +100,7 @@ __all__ = [
     "flatten_observation",
     "get_model_xml",
     "get_state",
+    "has_display",
     "load",
     "make_gym",
     "moving_obstacles",
@@ -176,8 +185,6 @@ def make_gym(
     shimmy's DmControlCompatibilityV0.
     """
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
-
-    from repro.record import has_display
 
     if render_mode == "human" and not has_display():
         # shimmy opens a glfw window on the first step, which aborts the interpreter without

@@ -215,7 +215,7 @@ def _make_all(
         atomic_write_text(
             tables_dir / "skip_sweep.md", sweep.sweep_markdown(sweep_table, sweep_seeds)
         )
-    make_figures(ds, table, per_seed, Path(figures_dir), references, regimes.regime_title(name))
+    make_figures(ds, table, per_seed, Path(figures_dir), references, layout.regime_title(name))
     if screen.has_screen(data_dir):
         screen.write_screen(data_dir, tables_dir, atomic_write_text)
     if robotis.has_robotis_screen(data_dir):

@@ -28,6 +28,7 @@ import pandas as pd
 
 from repro.report import stats
 from repro.report.data import Dataset
+from repro.report.tables import fmt_value
 
 PAIRS = [("dqn_gru_skip", "dqn_gru"), ("dqn_gru_skip", "dqn"), ("dqn_gru", "dqn")]
 EPSILON_FLOOR_EPISODE = 300  # 0.99**299 < 0.05: epsilon is at its floor from here on
@@ -143,19 +144,13 @@ def _compare(pairs, samples, measure: str = "") -> list[dict]:
     rows = []
     for a_name, b_name in pairs:
         a, b = samples.get(a_name, np.array([])), samples.get(b_name, np.array([]))
-        t, p = stats.welch(a, b)
-        d, note = stats.cohens_d_shown(measure, a, b)
         rows.append(
             {
                 "a": a_name,
                 "b": b_name,
                 "mean_a": float(a.mean()) if a.size else math.nan,
                 "mean_b": float(b.mean()) if b.size else math.nan,
-                "t": t,
-                "p": p,
-                "p_permutation": stats.permutation_test(a, b),
-                "cohens_d": d,
-                "d_note": note,
+                **stats.two_sample(a, b, measure),
                 "n_a": a.size,
                 "n_b": b.size,
             }
@@ -438,20 +433,20 @@ def attribution_markdown(table: pd.DataFrame) -> str:
     ]
     for r in table.itertuples():
         lines.append(
-            f"| {r.measure} | {r.episodes} | {r.a} | {r.b} | {r.isolates} | {_fmt(r.mean_a)} "
-            f"| {_fmt(r.mean_b)} | {_fmt(r.t)} | {_fmt(r.p_holm)} | "
-            f"{_fmt(r.p_permutation_holm)} | {_d_cell(r.cohens_d, r.d_note)} "
+            f"| {r.measure} | {r.episodes} | {r.a} | {r.b} | {r.isolates} | {_num(r.mean_a)} "
+            f"| {_num(r.mean_b)} | {_num(r.t)} | {_num(r.p_holm)} | "
+            f"{_num(r.p_permutation_holm)} | {_d_cell(r.cohens_d, r.d_note)} "
             f"| {r.n_a}/{r.n_b} | {r.family} | {r.verdict} |"
         )
     return "\n".join(lines) + "\n"
 
 
-def _fmt(x, spec=".3g") -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+def _num(x) -> str:
+    return fmt_value(x, ".3g", missing="-")
 
 
 def _d_cell(d: float, note: str) -> str:
-    return _fmt(d) if math.isfinite(d) else f"- ({note})" if note else "-"
+    return _num(d) if math.isfinite(d) else f"- ({note})" if note else "-"
 
 
 def claims_markdown(table: pd.DataFrame) -> str:
@@ -488,8 +483,8 @@ def claims_markdown(table: pd.DataFrame) -> str:
         family = str(r.family).replace("|", "\\|")
         lines.append(
             f"| {r.claim} | {measure} | {r.episodes} | {r.endpoint} | {r.better} "
-            f"{r.paper_direction} {r.worse} | {_fmt(r.mean_better)} | {_fmt(r.mean_worse)} | "
-            f"{_fmt(r.t)} | {_fmt(r.p_holm)} | {_fmt(r.p_permutation_holm)} | "
+            f"{r.paper_direction} {r.worse} | {_num(r.mean_better)} | {_num(r.mean_worse)} | "
+            f"{_num(r.t)} | {_num(r.p_holm)} | {_num(r.p_permutation_holm)} | "
             f"{_d_cell(r.cohens_d, r.d_note)} | {r.n_better}/{r.n_worse} | {family} | "
             f"{r.verdict} |"
         )

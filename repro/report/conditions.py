@@ -17,11 +17,17 @@ import numpy as np
 import pandas as pd
 
 from repro import layout
-from repro.artifacts import CorruptFileError
+from repro.artifacts import CorruptFileError, read_json
 from repro.report import stats
 from repro.report.data import read_csv_checked
-from repro.report.tables import csv_text
-from repro.schema import EVAL_COLUMNS, REFERENCE_RULES, method_label, method_sort_key
+from repro.report.tables import csv_text, fmt_value
+from repro.schema import (
+    EVAL_COLUMNS,
+    REFERENCE_RULES,
+    method_label,
+    method_sort_key,
+    summarize_evaluation,
+)
 
 COLUMNS = [
     "condition",
@@ -112,20 +118,14 @@ def per_seed(data_dir: str | Path, only: str | None = None) -> pd.DataFrame:
             _check_against_spec(f)
             ev = read_csv_checked(f, EVAL_COLUMNS)
             seed_dir, method_dir, source_dir = f.parent, f.parent.parent, f.parent.parent.parent
-            ok = ev["success"].to_numpy(dtype=float) == 1
-            collided = ev["collided"].to_numpy(dtype=float) == 1
-            times = ev["time_to_goal_s"].to_numpy(dtype=float)[ok]
             rows.append(
                 {
                     "condition": cond["name"],
                     "method": method_key(source_dir.name, method_dir.name),
                     "seed": layout.parse_seed_dir(seed_dir.name),
                     "checkpoint": layout.parse_checkpoint_file(f.name)[1],
-                    "success_rate": ok.mean(),
-                    "time_to_goal_s": float(times.mean()) if times.size else math.nan,
-                    "collision_rate": collided.mean(),
-                    "timeout_rate": (~ok & ~collided).mean(),
                 }
+                | summarize_evaluation(ev)
             )
     return pd.DataFrame(rows, columns=PER_SEED_COLUMNS)  # columns even with no evaluation yet
 
@@ -139,9 +139,9 @@ def _check_against_spec(csv: Path) -> None:
     if not meta.exists():
         return
     try:
-        spec = json.loads(meta.read_text())
-    except (OSError, ValueError) as e:
-        raise CorruptFileError(f"{meta}: unreadable spec ({e}); rerun repro conditions") from e
+        spec = read_json(meta, "spec")
+    except CorruptFileError as e:
+        raise CorruptFileError(f"{e}; rerun repro conditions") from e
     if not isinstance(spec, dict):
         raise CorruptFileError(f"{meta}: not a spec object; rerun repro conditions")
     if problem := csv_problem(csv, spec):
@@ -212,7 +212,7 @@ def conditions_csv(table: pd.DataFrame) -> str:
 
 
 def pct(x: float) -> str:
-    return "-" if not np.isfinite(x) else f"{100 * x:.0f}%"
+    return fmt_value(100 * x if x is not None else None, ".0f", "%", missing="-")
 
 
 def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
@@ -315,8 +315,6 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
     over seeds (marker) with its 95% t-interval over seeds (bar); one legend for all."""
     import matplotlib.pyplot as plt
 
-    from repro.report.regimes import regime_title
-
     conds = [c["name"] for c in condition_list(data_dir)]
     groups = source_groups(sorted(table["method"].unique(), key=_method_order))
     fig, axes = plt.subplots(
@@ -350,7 +348,7 @@ def conditions_figure(data_dir: str | Path, table: pd.DataFrame):
         ax.axvline(WEAK_RULE, color="0.6", lw=0.8, ls="--", zorder=0)
         ax.set_xlabel("evaluation success rate", fontsize=8)
         name = layout.regime_name() if source == layout.MAIN_SOURCE else source
-        ax.set_title(f"trained in the {regime_title(name)}", fontsize=9)
+        ax.set_title(f"trained in the {layout.regime_title(name)}", fontsize=9)
     axes[0][0].set_ylim(len(conds) - 0.5, -0.5)  # the first condition on top
     fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncol=3, fontsize=8)
     fig.suptitle(

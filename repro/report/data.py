@@ -7,14 +7,20 @@ atomically) and named in a warning, as are expected runs that are missing.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
 from repro import layout
-from repro.artifacts import MANIFEST, CorruptFileError, check_place, csv_rows, verify_run
+from repro.artifacts import (
+    MANIFEST,
+    CorruptFileError,
+    check_place,
+    csv_rows,
+    read_json,
+    verify_run,
+)
 from repro.schema import EPISODE_COLUMNS, EVAL_COLUMNS, PATH_COLUMNS, method_sort_key
 
 
@@ -121,13 +127,10 @@ def _grid_problem(grid) -> str | None:
 
 
 def _recorded_config(run_dir: Path) -> dict | None:
-    path = run_dir / "config.json"
+    path = run_dir / layout.CONFIG
     if not path.exists():
         return None
-    try:
-        config = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise CorruptFileError(f"{path}: unreadable ({e})") from e
+    config = read_json(path)
     if not isinstance(config, dict):
         raise CorruptFileError(f"{path}: not a config object")
     return config
@@ -155,7 +158,7 @@ def _load_run(method: str, seed: int, run_dir: Path, warnings: list[str]) -> Run
         if not (isinstance(cps, list) and all(_is_int(c) for c in cps)):
             raise CorruptFileError(f"{run_dir}: the run's checkpoints are not integers: {cps!r}")
         own = set(cps)
-    ep_file = run_dir / "episodes.csv"
+    ep_file = run_dir / layout.EPISODES
     episodes = read_csv_checked(ep_file, EPISODE_COLUMNS) if ep_file.exists() else None
     if episodes is not None:
         episodes = episodes.sort_values("episode", kind="stable").reset_index(drop=True)
@@ -192,10 +195,7 @@ def load(data_dir: str | Path) -> Dataset:
     grid: dict = {}
     grid_file = data_dir / layout.GRID_SPEC
     if grid_file.exists():
-        try:
-            grid = json.loads(grid_file.read_text())
-        except (OSError, ValueError, RecursionError) as e:
-            raise CorruptFileError(f"{grid_file}: unreadable ({e})") from e
+        grid = read_json(grid_file)
         if problem := _grid_problem(grid):
             raise CorruptFileError(f"{grid_file}: {problem}")
     if not runs_dir.is_dir():

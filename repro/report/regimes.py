@@ -18,10 +18,11 @@ import numpy as np
 import pandas as pd
 
 from repro import layout
-from repro.report import robotis, stats
+from repro.report import stats
 from repro.report.conditions import pct
 from repro.report.data import Dataset
 from repro.report.figures import CLEARANCE_RULE_COLOR
+from repro.report.tables import fmt_value
 from repro.schema import PAPER_METHODS, REFERENCE_RULES, method_label
 
 # The rules each method is tested against (skip 1: as the paper's methods decide at each step).
@@ -50,20 +51,8 @@ class Regime:
     without_skipping_cases: dict | None = None  # conditions.without_skipping_cases
 
 
-def regime_title(name: str) -> str:
-    """A column header: what the regime's task is."""
-    if name == robotis.DIR:
-        return "paper's loop, stage 1, ROBOTIS learner (screen)"
-    regime = layout.parse_regime(name)
-    if regime is None:
-        return name
-    profile, stage = regime
-    loop = "ideal task" if profile == "ideal" else "paper's loop"
-    return f"{loop}, stage {stage}" + (" (obstacles)" if stage != 1 else "")
-
-
 def _num(x: float) -> str:
-    return "-" if not math.isfinite(x) else f"{x:.3g}"
+    return fmt_value(x, ".3g", missing="-")
 
 
 def _cell(r) -> str:
@@ -91,7 +80,7 @@ def interim(ds: Dataset) -> str | None:
 
 def _title(regime: Regime) -> str:
     why = interim(regime.ds)
-    return regime_title(regime.name) + (f" ({why})" if why else "")
+    return layout.regime_title(regime.name) + (f" ({why})" if why else "")
 
 
 def _claim_rows(regime: Regime) -> dict[tuple, str]:
@@ -382,7 +371,7 @@ def regimes_figure(regimes: list[Regime]):
                 axes[1].hlines(s.time_to_goal_s, i - 0.45, i + 0.45, **style)
     # One line per part of the title: four regimes side by side do not fit one line each.
     titles = [
-        regime_title(r.name).replace(", ", "\n", 1)
+        layout.regime_title(r.name).replace(", ", "\n", 1)
         + (f"\n{r.ds.finished_runs} of {r.ds.expected_runs} runs" if interim(r.ds) else "")
         for r in regimes
     ]

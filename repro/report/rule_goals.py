@@ -22,7 +22,7 @@ from repro import layout
 from repro.artifacts import CorruptFileError, atomic_write_text
 from repro.report import conditions
 from repro.report.data import Dataset, read_csv_checked
-from repro.report.tables import csv_text
+from repro.report.tables import csv_text, fmt_value
 from repro.schema import EVAL_COLUMNS, method_label
 
 RULE = conditions.BASELINES[0]  # the heading rule at skip 1
@@ -108,7 +108,7 @@ def _seed_mean(values) -> float:
 
 
 def _num(x: float, digits: int = 1) -> str:
-    return "-" if not np.isfinite(x) else f"{x:.{digits}f}"
+    return fmt_value(x, f".{digits}f", missing="-")
 
 
 def goals_markdown(

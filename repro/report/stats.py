@@ -363,3 +363,12 @@ def interval_coverage(n: int) -> dict[str, float]:
         out[f"t_{name}"] = coverage(t_interval, sampler, mean, n, COVERAGE_TRIALS)
         out[f"bootstrap_{name}"] = coverage(boot, sampler, mean, n, COVERAGE_TRIALS // 4)
     return out
+
+
+def two_sample(x: np.ndarray, y: np.ndarray, measure: str = "") -> dict:
+    """One comparison of per-seed samples ``x`` against ``y`` (sign x - y): Welch's t and
+    p, the exact permutation p and Cohen's d where the pooled SD reaches ``d_floor`` of
+    ``measure`` (else nan, and ``d_note`` says why)."""
+    t, p = welch(x, y)
+    d, note = cohens_d_shown(measure, x, y)
+    return {"t": t, "p": p, "p_permutation": permutation_test(x, y), "cohens_d": d, "d_note": note}

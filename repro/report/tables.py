@@ -13,7 +13,13 @@ import pandas as pd
 
 from repro.report import stats
 from repro.report.data import Dataset
-from repro.schema import ABLATION_METHODS, PAPER_METHODS, method_label, method_sort_key
+from repro.schema import (
+    ABLATION_METHODS,
+    PAPER_METHODS,
+    method_label,
+    method_sort_key,
+    summarize_evaluation,
+)
 
 # Paper, Table IV: {method: {episodes: (success fraction, average time to goal in s)}}.
 PAPER_TABLE_IV = {
@@ -50,19 +56,9 @@ def per_seed_eval(ds: Dataset) -> pd.DataFrame:
     rows = []
     for (method, seed), run in ds.runs.items():
         for ckpt, ev in run.evals.items():
-            ok = ev["success"].to_numpy(dtype=float) == 1
-            times = ev["time_to_goal_s"].to_numpy(dtype=float)[ok]
-            times = times[np.isfinite(times)]
             rows.append(
-                {
-                    "method": method,
-                    "episodes": int(ckpt),
-                    "seed": int(seed),
-                    "cases": len(ev),
-                    "successes": int(ok.sum()),
-                    "success_rate": ok.sum() / len(ev) if len(ev) else math.nan,
-                    "time_to_goal_s": float(times.mean()) if times.size else math.nan,
-                }
+                {"method": method, "episodes": int(ckpt), "seed": int(seed)}
+                | summarize_evaluation(ev)
             )
     cols = ["method", "episodes", "seed", "cases", "successes", "success_rate", "time_to_goal_s"]
     frame = pd.DataFrame(rows, columns=cols)
@@ -168,8 +164,6 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
     for a, b in combinations(PAPER_METHODS, 2):
         xa = at.loc[at["method"] == a, "success_rate"].to_numpy(dtype=float)
         xb = at.loc[at["method"] == b, "success_rate"].to_numpy(dtype=float)
-        t, p = stats.welch(xb, xa)
-        d, d_note = stats.cohens_d_shown("success_rate", xb, xa)
         n = min(xa.size, xb.size)
         rows.append(
             {
@@ -179,11 +173,7 @@ def pairwise_tests(per_seed: pd.DataFrame, checkpoint: int) -> pd.DataFrame:
                 "n_b": xb.size,
                 "mean_a": float(xa.mean()) if xa.size else math.nan,
                 "mean_b": float(xb.mean()) if xb.size else math.nan,
-                "t": t,
-                "p": p,
-                "p_permutation": stats.permutation_test(xb, xa),
-                "cohens_d": d,
-                "d_note": d_note,
+                **stats.two_sample(xb, xa, "success_rate"),
                 "prob_improvement": stats.probability_of_improvement(xa, xb),
                 "detectable_d": stats.detectable_effect_size(n),
             }
@@ -208,8 +198,10 @@ def coverage_sentence(n: int) -> str:
     )
 
 
-def fmt_value(x: float, fmt: str, unit: str = "") -> str:
-    return "–" if x is None or not np.isfinite(x) else format(x, fmt) + unit
+def fmt_value(x: float, fmt: str, unit: str = "", missing: str = "–") -> str:
+    """The report's one number formatter: ``x`` in ``fmt`` with ``unit``, or ``missing``
+    where it is None or not finite (NaN: no value, e.g. no successful case)."""
+    return missing if x is None or not np.isfinite(x) else format(x, fmt) + unit
 
 
 def fmt_pct(x: float) -> str:
@@ -301,7 +293,7 @@ def table_iv_markdown(
         out += [
             "",
             "Ablations, not in the paper (`make ablations`): each changes one thing of a "
-            "paper method (`repro/config.py`, `ABLATION_PARENTS`).",
+            "paper method (`repro/schema.py`, `ABLATION_PARENTS`).",
             "",
             *header,
         ]
