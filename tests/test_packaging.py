@@ -159,7 +159,7 @@ def test_the_slurm_executor_without_submitit_is_one_line(monkeypatch, tmp_path):
 
     monkeypatch.setitem(sys.modules, "submitit", None)  # as if not installed
     with pytest.raises(ConfigError, match=r"needs submitit: pip install submitit"):
-        grid._run_submitit([], tmp_path, "cpu", "slurm", {})
+        grid._run_submitit([], tmp_path, "cpu", "autograd", "slurm", {})
 
 
 def test_the_metadata_names_the_license_the_oses_and_ships_py_typed():
