@@ -544,3 +544,23 @@ def test_a_cell_where_every_seed_is_equal_says_so_instead_of_a_zero_width_interv
 
     assert fmt_ci(100.0, 100.0, ".1f") == " (every seed)"
     assert fmt_ci(90.0, 99.5, ".1f") == " [90.0, 99.5]"
+
+
+def test_incomplete_counts_each_methods_own_planned_seeds():
+    # a grid whose ablation plans 5 seeds beside 10 of the paper's methods (the stage-2 grid)
+    from repro.report.tables import _table_iv_rows
+
+    table = pd.DataFrame(
+        {"method": ["dqn", "dqn_nodrop"], "episodes": [500, 500], "seeds": [10, 3]}
+        | {c: [0.5, 0.5] for c in ("success_rate", "success_rate_ci_low", "success_rate_ci_high")}
+        | {c: [8.0, 8.0] for c in ("time_to_goal_s", "time_to_goal_ci_low", "time_to_goal_ci_high")}
+        | {"paper_success_rate": [0.26, float("nan")], "paper_time_to_goal_s": [15.7, float("nan")]}
+    )
+    per_seed = pd.DataFrame(
+        {"method": ["dqn"] * 10 + ["dqn_nodrop"] * 3, "episodes": 500, "time_to_goal_s": 8.0}
+    )
+    rows = _table_iv_rows(
+        table, per_seed, 10, {"dqn": list(range(10)), "dqn_nodrop": [0, 1, 2, 3, 4]}
+    )
+    assert "incomplete" not in rows[0]
+    assert "incomplete (3/5 seeds)" in rows[1]

@@ -76,6 +76,7 @@ class Dataset:
     episodes: int | None  # expected episodes per run, when grid.json says
     warnings: list[str]
     expected_runs: int | None = None  # the (method, seed) pairs grid.json expects; None: unsaid
+    method_seeds: dict[str, list[int]] = field(default_factory=dict)  # grid.json's, per method
 
     def runs_of(self, method: str) -> list[Run]:
         return [self.runs[k] for k in sorted(self.runs) if k[0] == method]
@@ -252,4 +253,5 @@ def load(data_dir: str | Path) -> Dataset:
         episodes=int(episodes) if episodes else None,
         warnings=warnings,
         expected_runs=len(set(expected) | set(runs)) if grid else None,
+        method_seeds={m: sorted(int(s) for s in per_method.get(m, exp_seeds)) for m in exp_methods},
     )

@@ -216,12 +216,17 @@ def fmt_ci(lo: float, hi: float, fmt: str) -> str:
     return " (every seed)" if lo == hi else f" [{lo:{fmt}}, {hi:{fmt}}]"
 
 
-def _table_iv_rows(table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int) -> list[str]:
+def _table_iv_rows(
+    table: pd.DataFrame, per_seed: pd.DataFrame, n_expected: int, per_method: dict | None = None
+) -> list[str]:
+    """Table IV's rows; a method with fewer seeds than expected (``per_method``'s count,
+    grid.json's seeds of that method, else ``n_expected``) is marked incomplete."""
     out = []
     for r in table.itertuples(index=False):
         notes = []
-        if r.seeds < n_expected:
-            notes.append(f"incomplete ({r.seeds}/{n_expected} seeds)")
+        expected = len((per_method or {}).get(r.method, ())) or n_expected
+        if r.seeds < expected:
+            notes.append(f"incomplete ({r.seeds}/{expected} seeds)")
         at = per_seed[(per_seed["method"] == r.method) & (per_seed["episodes"] == r.episodes)]
         timed = int(np.isfinite(at["time_to_goal_s"].to_numpy(dtype=float)).sum())
         if timed == 0 and r.seeds:
@@ -288,7 +293,7 @@ def table_iv_markdown(
     ]
     header = out[-2:]
     ablation = table["method"].isin(ABLATION_METHODS)
-    out += _table_iv_rows(table[~ablation], per_seed, n_expected)
+    out += _table_iv_rows(table[~ablation], per_seed, n_expected, ds.method_seeds)
     if ablation.any():
         out += [
             "",
@@ -297,7 +302,7 @@ def table_iv_markdown(
             "",
             *header,
         ]
-        out += _table_iv_rows(table[ablation], per_seed, n_expected)
+        out += _table_iv_rows(table[ablation], per_seed, n_expected, ds.method_seeds)
 
     if without_skipping is not None and len(without_skipping):
         out += [
