@@ -495,8 +495,7 @@ def derive_task(base: TaskConfig, changes: dict) -> TaskConfig:
     ``evaluate``'s --stage/--profile, a sweep condition). A ``profile`` among the changes
     brings its own loop options: ``base``'s overrides of them are dropped unless
     ``changes`` gives them too."""
-    _check(isinstance(changes, dict), f"task must be a JSON object of options, got {changes!r}")
-    if "profile" in changes:
+    if isinstance(changes, dict) and "profile" in changes:  # else _replace names the problem
         changes = {**dict.fromkeys(ENV_PROFILE_OPTIONS), **changes}
     return _replace(base, changes, "task")
 

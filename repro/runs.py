@@ -134,10 +134,7 @@ def _recorded(directory: Path) -> tuple[str, dict | None, dict | None]:
         return "partial", json.loads(state["config"]), state
     path = directory / layout.CONFIG
     if path.exists():
-        try:
-            return "partial", json.loads(path.read_text()), None
-        except (OSError, ValueError) as e:
-            raise artifacts.CorruptFileError(f"{path}: unreadable ({e})") from e
+        return "partial", artifacts.read_json(path), None
     return "partial", None, None
 
 
@@ -384,10 +381,7 @@ def load_run_checkpoint(
         artifacts.check_place(directory, manifest, directory / artifacts.MANIFEST)
         stored = manifest.get("config")
     elif (directory / layout.CONFIG).exists():
-        try:
-            stored = json.loads((directory / layout.CONFIG).read_text())
-        except (OSError, ValueError) as e:
-            raise artifacts.CorruptFileError(f"{directory / 'config.json'}: unreadable") from e
+        stored = artifacts.read_json(directory / layout.CONFIG)
     config, net, meta = load_checkpoint(path, device=device)
     expected = {"episode": episode}
     if manifest is not None:

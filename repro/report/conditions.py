@@ -212,7 +212,7 @@ def conditions_csv(table: pd.DataFrame) -> str:
 
 
 def pct(x: float) -> str:
-    return fmt_value(100 * x if x is not None else None, ".0f", "%", missing="-")
+    return fmt_value(100 * x, ".0f", "%", missing="-")
 
 
 def conditions_markdown(data_dir: str | Path, table: pd.DataFrame) -> str:
