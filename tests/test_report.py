@@ -16,6 +16,7 @@ from repro.artifacts import CorruptFileError, write_manifest
 from repro.report import load, make_all, stats
 from repro.report.figures import mean_band, smooth, smoothing_window
 from repro.report.tables import TABLE_IV_COLUMNS
+from repro.schema import PAPER_METHODS
 
 METHODS = ("dqn", "dqn_gru", "dqn_gru_skip")
 CHECKPOINTS = (500, 1000, 3000)
@@ -201,8 +202,25 @@ def test_every_figure_title_names_its_regime(full):
         success_figure(ds, table, pd.DataFrame(), regime=regime),
         trajectory_figure(ds, regime=regime),
     ):
-        assert regime in fig.get_suptitle()
+        assert regime in " ".join(fig.get_suptitle().split())  # wrapped lines join
         plt.close(fig)
+
+
+def test_a_one_panel_figure_title_stays_inside_the_figure(full):
+    import matplotlib.pyplot as plt
+
+    from repro.report.figures import curve_figure
+
+    ds = load(full[1])
+    regime = "paper's loop, stage 2 (four static cylinders)"
+    fig = curve_figure(ds, "total_reward", "total reward", "Fig. 6", [PAPER_METHODS[0]], regime)
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    title = fig.get_suptitle()
+    extent = fig._suptitle.get_window_extent(renderer)
+    assert extent.x0 >= 0 and extent.x1 <= fig.bbox.width, title
+    assert regime in " ".join(title.split())
+    plt.close(fig)
 
 
 def test_success_figure_legend_sits_outside_the_axes(full):

@@ -7,6 +7,7 @@ seeds, computed per episode on the smoothed per-seed curves.
 from __future__ import annotations
 
 import io
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -122,6 +123,15 @@ def titled(title: str, regime: str | None) -> str:
     return title if regime is None else f"{title} — {regime}"
 
 
+TITLE_CHARS_PER_INCH = 11  # of a 10-pt title: wider lines would run past the figure's edges
+
+
+def wrapped(text: str, width_in: float) -> str:
+    """``text`` with each line wrapped to fit a figure ``width_in`` inches wide."""
+    width = max(20, int(TITLE_CHARS_PER_INCH * width_in))
+    return "\n".join(textwrap.fill(line, width) for line in text.split("\n"))
+
+
 def curve_figure(
     ds: Dataset, column: str, ylabel: str, title: str, methods=None, regime: str | None = None
 ):
@@ -156,8 +166,11 @@ def curve_figure(
         ax.legend(loc="best", fontsize=8)
     axes[0][0].set_ylabel(f"{ylabel}\n(trailing moving average, {window} episodes)")
     fig.suptitle(
-        f"{titled(title, regime)}\nband: per-episode 95% Student-t interval over seeds of "
-        "the smoothed curves",
+        wrapped(
+            f"{titled(title, regime)}\nband: per-episode 95% Student-t interval over seeds of "
+            "the smoothed curves",
+            fig.get_figwidth(),
+        ),
         fontsize=10,
     )
     return fig
