@@ -438,3 +438,28 @@ def test_task_config_profile_fields():
     assert "profile" not in make_run_config("dqn").to_dict()["task"]
     d = make_run_config("dqn", task={"profile": "ros_gazebo"}).to_dict()["task"]
     assert d["profile"] == "ros_gazebo" and "compute_latency" not in d
+
+
+def test_physics_chunks_equal_plain_mujoco_steps():
+    # The loop's control step runs in chunks between 30 Hz controller updates, with the rays
+    # off until the last chunk: the simulator must end exactly where plain mj_step calls with
+    # every sensor on take it (sensor values do not feed back into the dynamics).
+    states = []
+    for chunked in (False, True):
+        env = E.load(stage=2, lidar_noise=0.0, time_limit=1e6)
+        E.reset_to(env, start=(0.0, 0.0, 0.3), goal=(1.2, 1.2))
+        physics = env.physics
+        m, d = physics.model.ptr, physics.data.ptr
+        for speeds, lengths in (((6.0, 2.0), (3, 1, 4)), ((1.0, 7.0), (2, 5, 1, 12))):
+            physics.set_wheel_speeds(*speeds)
+            if chunked:
+                with physics.chunks() as chunk:
+                    for i, n in enumerate(lengths):
+                        chunk(n, last=i == len(lengths) - 1)
+            else:
+                nav.mujoco.mj_step(m, d, sum(lengths))
+                nav.mujoco.mj_step1(m, d)  # positions and sensors of the final state
+        assert not m.opt.disableflags & nav._SENSOR_BIT  # the rays are back on
+        arrays = (d.qpos, d.qvel, d.sensordata, d.xpos, d.time)
+        states.append([np.asarray(a).tobytes() for a in arrays])
+    assert states[0] == states[1]

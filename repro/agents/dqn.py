@@ -129,6 +129,7 @@ class DQNAgent:
     def act(self) -> tuple[np.ndarray, np.ndarray]:
         """Actions (S,) by the epsilon / skip rule, and max_a Q (S,) for the logs."""
         q = self.q_values()
+        greedy = q.argmax(axis=1)  # argmax_a Q of every seed, in one call
         actions = np.empty(len(self.seeds), dtype=np.int64)
         skip = self.config.action_skip
         for k, rng in enumerate(self.rngs):
@@ -136,7 +137,7 @@ class DQNAgent:
                 actions[k] = rng.integers(self.num_actions)
             else:
                 actions[k] = skip_or_decide(
-                    self.t[k], self.prev_action[k], skip, lambda k=k: np.argmax(q[k])
+                    self.t[k], self.prev_action[k], skip, lambda k=k: greedy[k]
                 )
         return actions, q.max(axis=1)
 

@@ -262,7 +262,7 @@ class StackedQNetwork(nn.Module):
         hist = windows.shape[2]
         if self.architecture.fixed_window and hist != self.history:
             raise ValueError(f"the {self.network} takes windows of {self.history}, got {hist}")
-        params = dict(self.named_parameters())
+        params = self._parameters  # {name: parameter}, as named_parameters() without its walk
         masks = dropout_masks if self.architecture.dropout else None
         return self.architecture.forward(params, windows, masks, baddbmm_affine)[0]
 

@@ -75,17 +75,22 @@ class ReplayMemory:
         self.transitions += 1
         self._write_row(next_obs, int(self.step[slot]) + 1)
 
-    def _window_slots(self, rows: np.ndarray) -> np.ndarray:
-        """Ring slots (len(rows), H) of the windows ending at absolute ``rows``."""
-        steps = self.step[rows % self.capacity]
-        back = np.minimum(self._offsets[None, :], steps[:, None])  # pad at the episode start
-        return (rows[:, None] - back) % self.capacity
+    def _window_slots(self, rows: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """Ring slots (len(rows), H) of the windows ending at absolute ``rows`` (at ``slots``)."""
+        back = np.minimum(self._offsets, self.step[slots][:, None])  # pad at the episode start
+        window = rows[:, None] - back
+        return window if self.rows <= self.capacity else window % self.capacity
+
+    def _slots(self, rows: np.ndarray) -> np.ndarray:
+        return rows if self.rows <= self.capacity else rows % self.capacity  # no wrap yet
 
     def _sampleable(self, rows: np.ndarray) -> np.ndarray:
-        slots = rows % self.capacity
-        oldest = max(0, self.rows - self.capacity)
+        slots = self._slots(rows)
+        ok = self.is_transition[slots] & (rows + 1 < self.rows)
+        if self.rows <= self.capacity:  # nothing overwritten: every window is still held
+            return ok
         window_start = rows - np.minimum(self.history - 1, self.step[slots])
-        return self.is_transition[slots] & (window_start >= oldest) & (rows + 1 < self.rows)
+        return ok & (window_start >= self.rows - self.capacity)
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """A uniform minibatch (with replacement) over the sampleable transitions."""
@@ -97,13 +102,13 @@ class ReplayMemory:
         while bad.any():  # rejection keeps the draw uniform over sampleable rows
             rows[bad] = rng.integers(low, self.rows, size=int(bad.sum()))
             bad = ~self._sampleable(rows)
-        slots = rows % self.capacity
+        slots, after = self._slots(rows), self._slots(rows + 1)
         return Batch(
-            self.obs[self._window_slots(rows)],
+            np.take(self.obs, self._window_slots(rows, slots), axis=0),  # take: a faster gather
             self.action[slots],
             self.reward[slots],
             self.terminal[slots],
-            self.obs[self._window_slots(rows + 1)],
+            np.take(self.obs, self._window_slots(rows + 1, after), axis=0),
         )
 
     # -- snapshots: rows are append-only, so a snapshot stores only the rows added since the

@@ -17,6 +17,7 @@ that is a typo (the set is symmetric), and its order is the mirror image of this
 """
 
 import collections
+import contextlib
 import math
 import os
 import re
@@ -337,19 +338,33 @@ class Physics(dm_mujoco.Physics):
         disabled during the substeps, whose sensor values nobody reads. `sensors=False`
         also skips them at the end (a chunk of a step that ends between scans).
         """
+        with self.chunks() as chunk:
+            chunk(nstep, last=sensors)
+
+    @contextlib.contextmanager
+    def chunks(self):
+        """``step`` in chunks with Python code between them (the loop's 30 Hz controller).
+
+        Yields ``chunk(nstep, last=False)``. The MuJoCo calls are those of one
+        ``step(nstep, sensors=last)`` per chunk, but the state is checked and the
+        rangefinders are switched off once for the block, not once per chunk.
+        """
         m, d = self._m, self._d
+
+        def chunk(nstep, last=False):
+            mujoco.mj_step2(m, d)
+            if nstep > 1:
+                mujoco.mj_step(m, d, nstep - 1)
+            if last:
+                m.opt.disableflags &= ~_SENSOR_BIT
+            mujoco.mj_step1(m, d)
+
         with self.check_invalid_state():
             m.opt.disableflags |= _SENSOR_BIT
             try:
-                mujoco.mj_step2(m, d)
-                if nstep > 1:
-                    mujoco.mj_step(m, d, nstep - 1)
-                if not sensors:
-                    mujoco.mj_step1(m, d)
+                yield chunk
             finally:
                 m.opt.disableflags &= ~_SENSOR_BIT
-            if sensors:
-                mujoco.mj_step1(m, d)
 
     # Robot state (true, from the simulator).
     def robot_position(self):
@@ -623,21 +638,22 @@ class Navigation(base.Task):
         # Odometry messages: the true pose at each 30 Hz tick strictly before the scan.
         pose = self.odometry.copy()
         applied = False
-        while s < s_end:
-            if not applied and s == s_apply:
-                self._apply_command(a, physics)
-                applied = True
-            if _is_controller_substep(s):
-                self._controller_update(physics)
-                if not wheel_odometry:
-                    pose[:] = (*physics.robot_position(), physics.robot_yaw())
-            nxt = s + 1
-            while nxt < s_end and not _is_controller_substep(nxt) and nxt != s_apply:
-                nxt += 1
-            physics.step(nxt - s, sensors=nxt == s_end)
-            s = nxt
-            if wheel_odometry and s < s_end:  # after_step integrates the last chunk
-                self._update_odometry(physics)
+        with physics.chunks() as chunk:
+            while s < s_end:
+                if not applied and s == s_apply:
+                    self._apply_command(a, physics)
+                    applied = True
+                if _is_controller_substep(s):
+                    self._controller_update(physics)
+                    if not wheel_odometry:
+                        pose[:] = (*physics.robot_position(), physics.robot_yaw())
+                nxt = s + 1
+                while nxt < s_end and not _is_controller_substep(nxt) and nxt != s_apply:
+                    nxt += 1
+                chunk(nxt - s, last=nxt == s_end)
+                s = nxt
+                if wheel_odometry and s < s_end:  # after_step integrates the last chunk
+                    self._update_odometry(physics)
         if not wheel_odometry:
             self.odometry = pose
         return end_tick - ticks
@@ -657,9 +673,10 @@ class Navigation(base.Task):
         if self.loop.wheel_acceleration == 0.0:
             return
         limit = self.loop.wheel_acceleration / DIFF_DRIVE_RATE
-        step = np.clip(self._rim_target - self._rim_speed, -limit, limit)
-        self._rim_speed += step
-        physics.set_wheel_speeds(*(self._rim_speed / WHEEL_RADIUS))
+        speed = self._rim_speed
+        for i, target in enumerate(self._rim_target.tolist()):  # floats: np.clip's bits, faster
+            speed[i] += min(max(target - speed[i], -limit), limit)
+        physics.set_wheel_speeds(speed[0] / WHEEL_RADIUS, speed[1] / WHEEL_RADIUS)
 
     def _stop(self, physics):
         # setReward publishes a zero Twist after a goal: the robot stops until the next command.
