@@ -75,19 +75,23 @@ class ReplayMemory:
         self.transitions += 1
         self._write_row(next_obs, int(self.step[slot]) + 1)
 
+    @property
+    def _wrapped(self) -> bool:
+        """Whether rows were overwritten: before that, a row's ring slot is its number."""
+        return self.rows > self.capacity
+
+    def _slots(self, rows: np.ndarray) -> np.ndarray:
+        return rows % self.capacity if self._wrapped else rows
+
     def _window_slots(self, rows: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """Ring slots (len(rows), H) of the windows ending at absolute ``rows`` (at ``slots``)."""
         back = np.minimum(self._offsets, self.step[slots][:, None])  # pad at the episode start
-        window = rows[:, None] - back
-        return window if self.rows <= self.capacity else window % self.capacity
-
-    def _slots(self, rows: np.ndarray) -> np.ndarray:
-        return rows if self.rows <= self.capacity else rows % self.capacity  # no wrap yet
+        return self._slots(rows[:, None] - back)
 
     def _sampleable(self, rows: np.ndarray) -> np.ndarray:
         slots = self._slots(rows)
         ok = self.is_transition[slots] & (rows + 1 < self.rows)
-        if self.rows <= self.capacity:  # nothing overwritten: every window is still held
+        if not self._wrapped:  # nothing overwritten: every window is still held
             return ok
         window_start = rows - np.minimum(self.history - 1, self.step[slots])
         return ok & (window_start >= self.rows - self.capacity)
