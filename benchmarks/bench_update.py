@@ -1,12 +1,12 @@
 """One DQN gradient step, 5 seeds in lockstep: today's autograd update against the fused one
 (closed-form backward + RMSprop in one function, compiled with inductor) and the opt-in flat
-one (the fused step over one (2, S, P) buffer: one forward for both networks, RMSprop as one
-loop over (S, P)), side by side.
+one (the fused step over one (2, S, P) buffer, RMSprop as one loop over (S, P), the GRU's rows
+step-major), side by side.
 
 Run: .venv/bin/python -m pytest benchmarks/bench_update.py --benchmark-enable -s
      (REPRO_BENCH_LEVERS=1 also times the levers tried: compile of the autograd path alone,
      cpp_wrapper off, tanh not decomposed, the fused step eager, a flat-buffer RMSprop, the
-     flat step with two forwards: the flat buffers without the combined forward)
+     flat step with the GRU's reference (window-major) rows)
 
 The variants are timed interleaved in one process (rounds of ITERS calls each, variant after
 variant), each on its own copy of the same networks and minibatch, and a figure is the
@@ -30,7 +30,15 @@ import torch
 from benchmarks.conftest import NOTES, RESULTS
 from repro.agents.networks import StackedQNetwork
 from repro.agents.optim import StackedRMSprop
-from repro.agents.update import DQNUpdate, backend_info, compile_available, td_targets
+from repro.agents.update import (
+    DQNUpdate,
+    _clone_function,
+    _flat_step_of,
+    backend_info,
+    compile_available,
+    default_compile_options,
+    td_targets,
+)
 from repro.config import METHODS
 
 SEEDS = 5
@@ -61,10 +69,21 @@ def _setup(method: str, seeds: int = SEEDS):
     return cfg, (online, target, opt), batch, np.ones(s, dtype=bool), masks
 
 
-def _variant(method: str, backend: str, combined: bool = True, seeds: int = SEEDS, **kwargs):
+def _variant(method: str, backend: str, seeds: int = SEEDS, **kw):
     cfg, (online, target, opt), batch, active, masks = _setup(method, seeds)
-    update = DQNUpdate(online, target, opt, cfg.gamma, backend, **kwargs)
-    update.combined = combined  # the flat step's forward: one pass (True) or two
+    update = DQNUpdate(online, target, opt, cfg.gamma, backend, **kw)
+    return lambda: update(*batch, active, masks)
+
+
+def _flat_window_major(method: str):
+    """Lever: the flat step with the reference forward (the GRU's window-major rows), so
+    flat against this measures the step-major rows alone."""
+    cfg, (online, target, opt), batch, active, masks = _setup(method)
+    update = DQNUpdate(online, target, opt, cfg.gamma, "flat")
+    arch = online.architecture
+    step = _clone_function(_flat_step_of(arch.forward, arch.backward))
+    options = default_compile_options("cpu")
+    update._step = torch.compile(step, fullgraph=True, dynamic=False, options=options)
     return lambda: update(*batch, active, masks)
 
 
@@ -145,7 +164,6 @@ def _speedup(method: str) -> tuple[float, dict]:
     variants = {"autograd": _variant(method, "autograd")}
     variants.update({path: _variant(method, path) for path in FAST_PATHS})
     if LEVERS:
-        variants["flat, two forwards"] = _variant(method, "flat", combined=False)
         variants["fused eager"] = _eager_fused(method)
         if compile_available():
             opts = {"cpp.use_decompose_tanh": True}
@@ -153,6 +171,8 @@ def _speedup(method: str) -> tuple[float, dict]:
             opts = {"cpp_wrapper": True}
             variants["fused, tanh not decomposed"] = _variant(method, "fused", compile_options=opts)
             variants["autograd path compiled"] = _compiled_autograd(method)
+            if METHODS[method].network == "gru":
+                variants["flat, window-major rows"] = _flat_window_major(method)
     print(f"\n{method}, {SEEDS} seeds, {backend_info('fused')}, {backend_info('flat')}:")
     ms = compare(variants)
     fastest = min(FAST_PATHS, key=ms.__getitem__)

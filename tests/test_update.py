@@ -94,15 +94,16 @@ CASES = [  # network, seeds, history, dropout masks
 ]
 
 
+@pytest.mark.parametrize("backend", ["fused", "flat"])  # flat: the GRU's rows step-major
 @pytest.mark.parametrize("network, seeds, history, dropout", CASES)
-def test_fused_gradients_match_autograd(network, seeds, history, dropout):
+def test_fused_and_flat_gradients_match_autograd(network, seeds, history, dropout, backend):
     online, target, optimizer = _nets(network, seeds, history=history)
     batch = _batch(seeds, history)
     active = np.ones(seeds, dtype=bool)
     active[1:2] = False  # with 3 seeds one sits out: its gradient is zero in both
     masks = _masks(seeds) if dropout else None
     ref = DQNUpdate(online, target, optimizer, 0.99, "autograd")
-    fused = DQNUpdate(online, target, optimizer, 0.99, "fused", compile=False)
+    fused = DQNUpdate(online, target, optimizer, 0.99, backend, compile=False)
     loss_ref, g_ref = ref.gradients(*batch, active, masks)
     loss_fused, g_fused = fused.gradients(*batch, active, masks)
     torch.testing.assert_close(loss_fused, loss_ref, rtol=1e-6, atol=0)

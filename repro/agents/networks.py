@@ -16,6 +16,7 @@ draws from its own torch.Generator.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -121,27 +122,39 @@ def _gru_init(obs_dim: int, history: int, h: int, n_out: int, g: torch.Generator
 def gru_cell(gx: torch.Tensor, gh: torch.Tensor, state: torch.Tensor):
     """One GRU step from the input and recurrent gate pre-activations: the new state and
     the gates (r, z, n, hn) its backward needs."""
-    xr, xz, xn = gx.chunk(3, dim=-1)
-    hr, hz, hn = gh.chunk(3, dim=-1)
-    r = torch.sigmoid(xr + hr)
-    z = torch.sigmoid(xz + hz)
-    n = torch.tanh(xn + r * hn)
+    h = state.shape[-1]
+    # r and z in one elementwise pass (each element as sigmoid(x + h): the same bits as two)
+    r, z = torch.sigmoid(gx[..., : 2 * h] + gh[..., : 2 * h]).split(h, dim=-1)
+    hn = gh[..., 2 * h :]
+    n = torch.tanh(gx[..., 2 * h :] + r * hn)
     return n + z * (state - n), (r, z, n, hn)  # (1 - z) * n + z * state
 
 
-def _gru_forward(p: dict, windows: torch.Tensor, masks: None, affine):
+def _gru_forward(p: dict, windows: torch.Tensor, masks: None, affine, time_major=False):
     """Q-values of the GRU network over the H-step window (no dropout: ``masks`` is None),
-    and what its backward needs."""
+    and what its backward needs.
+
+    The time-distributed layers see the B windows' H observations as B * H rows: window-major
+    (the reference order) or, with ``time_major``, step-major, so that each step's B rows are
+    one block (the flat step: its gate loops and the backward's gradients read and write
+    whole blocks). The same products on permuted rows; the weight gradients sum in another
+    order."""
     s, b, hist, d = windows.shape
     h = p["w_hh"].shape[1]
     # Time-distributed dense layer and the GRU's input projection for all steps at once.
-    xin = windows.reshape(s, b * hist, d)
+    if time_major:
+        xin = windows.transpose(1, 2).reshape(s, hist * b, d)
+    else:
+        xin = windows.reshape(s, b * hist, d)
     x = torch.relu(affine(xin, p["w_in"], p["b_in"]))
-    gates_x = affine(x, p["w_ih"], p["b_ih"]).reshape(s, b, hist, 3 * h)
+    gates_x = affine(x, p["w_ih"], p["b_ih"])
+    if time_major:
+        per_step = gates_x.reshape(s, hist, b, 3 * h).unbind(dim=1)
+    else:  # unbind (not indexing) keeps backward from zero-filling whole buffers per step
+        per_step = gates_x.reshape(s, b, hist, 3 * h).unbind(dim=2)
     state = None  # the zero initial state: its recurrent product is just the bias
     steps = []
-    # unbind (not indexing) keeps backward from zero-filling whole buffers per step.
-    for gx in gates_x.unbind(dim=2):
+    for gx in per_step:
         if state is None:
             gh = p["b_hh"].expand(s, b, 3 * h)
             state = windows.new_zeros(s, b, h)
@@ -151,12 +164,13 @@ def _gru_forward(p: dict, windows: torch.Tensor, masks: None, affine):
         steps.append((state, *gates))
         state = new_state
     y1 = torch.relu(affine(state, p["w1"], p["b1"]))
-    return affine(y1, p["w2"], p["b2"]), (xin, x, steps, state, y1)
+    return affine(y1, p["w2"], p["b2"]), (xin, x, steps, state, y1, time_major)
 
 
 def _gru_backward(p: dict, saved, dq: torch.Tensor, masks: None) -> dict:
-    """Closed-form gradients of the GRU network (backpropagation through the H steps)."""
-    xin, x, steps, last, y1 = saved
+    """Closed-form gradients of the GRU network (backpropagation through the H steps), in
+    the forward's row order."""
+    xin, x, steps, last, y1, time_major = saved
     s, b, _ = dq.shape
     hist = len(steps)
     g = {"w2": torch.bmm(_bt(y1), dq), "b2": dq.sum(1, keepdim=True)}
@@ -173,19 +187,33 @@ def _gru_backward(p: dict, saved, dq: torch.Tensor, masks: None) -> dict:
         daz = dh * (prev - n) * z * (1.0 - z)  # through z = sigmoid(xz + hz)
         d_gx[t] = torch.cat([dar, daz, dan], dim=-1)
         gh_t = torch.cat([dar, daz, dan * r], dim=-1)
-        d_gh.append(gh_t)
-        if t > 0:  # gh = prev @ w_hh + b_hh (at t = 0 the zero state leaves only the bias)
-            prevs.append(prev)
+        # gh = prev @ w_hh + b_hh (at t = 0 the zero state leaves only the bias)
+        if time_major:  # each step's recurrent gradients at once: no concatenated copy
+            g["b_hh"] = _accumulate(g.get("b_hh"), gh_t.sum(1, keepdim=True))
+            if t > 0:
+                g["w_hh"] = _accumulate(g.get("w_hh"), torch.bmm(_bt(prev), gh_t))
+        else:
+            d_gh.append(gh_t)
+            if t > 0:
+                prevs.append(prev)
+        if t > 0:
             dh = dh * z + torch.bmm(gh_t, _bt(p["w_hh"]))
-    d_gh_all = torch.cat(d_gh, dim=1)  # steps H-1 .. 0, B rows each
-    g["b_hh"] = d_gh_all.sum(1, keepdim=True)
-    if prevs:  # one product for the H-1 recurrent steps (the first B * (H-1) rows)
-        g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), d_gh_all[:, : b * len(prevs)])
-    dgx = torch.stack(d_gx, dim=2).reshape(s, b * hist, -1)
+    if not time_major:
+        d_gh_all = torch.cat(d_gh, dim=1)  # steps H-1 .. 0, B rows each
+        g["b_hh"] = d_gh_all.sum(1, keepdim=True)
+        if prevs:  # one product for the H-1 recurrent steps (the first B * (H-1) rows)
+            g["w_hh"] = torch.bmm(_bt(torch.cat(prevs, dim=1)), d_gh_all[:, : b * len(prevs)])
+        dgx = torch.stack(d_gx, dim=2).reshape(s, b * hist, -1)
+    else:
+        dgx = torch.cat(d_gx, dim=1)  # step-major rows, as x
     g["w_ih"], g["b_ih"] = torch.bmm(_bt(x), dgx), dgx.sum(1, keepdim=True)
     dx = _relu_back(torch.bmm(dgx, _bt(p["w_ih"])), x)
     g["w_in"], g["b_in"] = torch.bmm(_bt(xin), dx), dx.sum(1, keepdim=True)
     return g
+
+
+def _accumulate(total: torch.Tensor | None, term: torch.Tensor) -> torch.Tensor:
+    return term if total is None else total + term
 
 
 @dataclass(frozen=True)
@@ -197,11 +225,28 @@ class Architecture:
     backward: Callable  # (params, saved, dQ, dropout masks) -> {name: gradient}
     dropout: bool  # whether it takes dropout masks (the MLP's, before its last layer)
     fixed_window: bool  # whether it takes exactly ``history`` observations (concatenated)
+    # The forward of the opt-in flat update (repro.agents.update), as measured fastest per kind
+    # (docs/speed.md): the GRU's with step-major rows.
+    flat_forward: Callable
 
 
 ARCHITECTURES = {
-    "mlp": Architecture(_mlp_init, _mlp_forward, _mlp_backward, dropout=True, fixed_window=True),
-    "gru": Architecture(_gru_init, _gru_forward, _gru_backward, dropout=False, fixed_window=False),
+    "mlp": Architecture(
+        _mlp_init,
+        _mlp_forward,
+        _mlp_backward,
+        dropout=True,
+        fixed_window=True,
+        flat_forward=_mlp_forward,
+    ),
+    "gru": Architecture(
+        _gru_init,
+        _gru_forward,
+        _gru_backward,
+        dropout=False,
+        fixed_window=False,
+        flat_forward=functools.partial(_gru_forward, time_major=True),
+    ),
 }
 """Every network kind ``AgentConfig.network`` may name (``schema.NETWORKS``), by name."""
 

@@ -15,22 +15,24 @@ summed in another order. ``backend_info`` names the path, for the run manifests.
 
 ``flat`` (opt-in only, ``--update flat``; ``auto`` never picks it, so the committed grids
 keep their path): the fused step over flat buffers (``FlatBuffers``). The online and target
-parameters are views of one (2, S, P) buffer, so both forwards are one pass over 2S models
-(every layer one product, half the kernels), and RMSprop is one elementwise loop over the
-(S, P) online half and one (S, P) buffer of squared averages instead of one per tensor.
-Rounds differently again (products of 2S models, sums in another order): tested against
-autograd at the level of one update on real batches of every method
-(tests/test_update_flat.py: gradients within 1e-5 of each tensor's largest, parameters
-after the step within 1e-3 of the step's largest change). Its manifests say 'flat-...'.
+parameters are views of one (2, S, P) buffer and the squared averages of one (S, P) buffer,
+so RMSprop is one elementwise loop over (S, P) instead of one per tensor; the GRU's forward
+and backward take each window step's B rows as one block (``networks._gru_forward``
+``time_major``), so the gate loops and the backward read and write whole blocks and the
+recurrent gradients are summed step by step instead of from a concatenated copy. Rounds
+differently again (sums in another order): tested against autograd at the level of one
+update on real batches of every method (tests/test_update_flat.py: gradients within 1e-5
+of each tensor's largest, parameters after the step within 1e-3 of the step's largest
+change). Its manifests say 'flat-...'.
 
 All backends: a seed with ``active`` False, or whose loss is not finite, takes no step
 (parameters and squared-gradient averages untouched, bit for bit); its loss is still
 returned (the caller reports and stops non-finite seeds). Seeds never mix.
 
-Measured (benchmarks/bench_update.py, 5 seeds, 2-core shared machine): the fused step is
-1.35x the autograd one for the GRU (its matrix products alone would be 2.06x; the GRU gates'
-exp/divide are most of the rest) and 2.1x for the MLP; eager it is 0.86-0.88x, so 'auto'
-takes the fused step only where it compiles.
+Measured (benchmarks/bench_update.py, 5 seeds, 2-core shared machine; docs/speed.md): the
+GRU step is 1.59x the autograd one fused and 1.64x flat (its matrix products run near this
+CPU's peak; the gates' exp/divide are most of the rest), the MLP's 1.90x and 2.15x; eager
+the fused step is 0.86-0.88x, so 'auto' takes it only where it compiles.
 
 Compilation: once per process and network kind (and once more for each new number of seeds
 S after ``select``); inductor's on-disk cache lives in ``$TORCHINDUCTOR_CACHE_DIR``, default
@@ -135,7 +137,7 @@ def _step_function(backend: str, network: str):
     kind is an error here, never another kind's step)."""
     arch = architecture(network)
     if backend == "flat":
-        return _flat_step_of(arch.forward, arch.backward)
+        return _flat_step_of(arch.flat_forward, arch.backward)
     return _fused_step_of(arch.forward, arch.backward)
 
 
@@ -213,60 +215,40 @@ def _fused_step_of(forward, backward):
     return fused_step
 
 
-# -- the flat step: one buffer, one forward for both networks, one RMSprop loop ------------
-FLAT_COMBINED_FORWARD = True  # False: the flat step with two forwards (a lever measured alone)
-
-
-def _slice_saved(saved, s: int):
-    """The online half (the first ``s`` models) of a combined forward's saved activations."""
-    if isinstance(saved, torch.Tensor):
-        return saved[:s]
-    return type(saved)(_slice_saved(x, s) for x in saved)
-
-
+# -- the flat step: one buffer per state, one RMSprop loop ----------------------------------
 def _flat_grads(forward, backward, layout, buf, obs, action, reward, terminal, next_obs, active,
-                masks, gamma, combined=True):  # fmt: skip
-    """Per-seed losses and gradients of the online models in ``buf`` (2, S, P): [0] the online,
-    [1] the target parameters, each model's parameters one row of P floats (``layout``:
-    name, offset, shape). With ``combined`` both networks' forwards are one pass over 2S
-    models (the target's windows after the online's)."""
+                masks, gamma):  # fmt: skip
+    """``_grads`` of the models in ``buf`` (2, S, P): [0] the online, [1] the target
+    parameters, each model's parameters one row of P floats (``layout``: name, offset,
+    shape)."""
     s = buf.shape[1]
 
-    def views(block, models):
-        return {n: block[..., o : o + math.prod(sh)].reshape(models, *sh) for n, o, sh in layout}
+    def views(block):
+        return [block[:, o : o + math.prod(sh)].reshape(s, *sh) for _, o, sh in layout]
 
-    if combined:
-        both = views(buf, 2 * s)
-        both_masks = None if masks is None else torch.cat([masks, torch.ones_like(masks)])
-        q_all, saved = forward(both, torch.cat([obs, next_obs]), both_masks, bmm_affine)
-        q, next_q, saved = q_all[:s], q_all[s:], _slice_saved(saved, s)
-        p = {n: v[:s] for n, v in both.items()}
-    else:
-        p, t = views(buf[0], s), views(buf[1], s)
-        next_q, _ = forward(t, next_obs, None, bmm_affine)
-        q, saved = forward(p, obs, masks, bmm_affine)
-    per_seed, dq = _loss_and_dq(q, next_q, action, reward, terminal, active, gamma)
-    return per_seed, backward(p, saved, dq, masks)
+    names = tuple(n for n, _, _ in layout)
+    return _grads(forward, backward, names, views(buf[0]), views(buf[1]), obs, action, reward,
+                  terminal, next_obs, active, masks, gamma)  # fmt: skip
 
 
 def _flat_step_of(forward, backward):
     """The flat step of one architecture (``_flat_step``), as one function to compile."""
 
     def flat_step(layout, buf, sq, obs, action, reward, terminal, next_obs, active, masks, gamma,
-                  lr, rho, eps, combined=True):  # fmt: skip
+                  lr, rho, eps):  # fmt: skip
         return _flat_step(forward, backward, layout, buf, sq, obs, action, reward, terminal,
-                          next_obs, active, masks, gamma, lr, rho, eps, combined)  # fmt: skip
+                          next_obs, active, masks, gamma, lr, rho, eps)  # fmt: skip
 
     return flat_step
 
 
 def _flat_step(forward, backward, layout, buf, sq, obs, action, reward, terminal, next_obs,
-               active, masks, gamma, lr, rho, eps, combined=True):  # fmt: skip
+               active, masks, gamma, lr, rho, eps):  # fmt: skip
     """The flat step: ``_flat_grads``, then RMSprop as one elementwise loop over the online
     half of ``buf`` and ``sq`` (S, P), the squared-gradient averages."""
     s = buf.shape[1]
     per_seed, grads = _flat_grads(forward, backward, layout, buf, obs, action, reward, terminal,
-                                  next_obs, active, masks, gamma, combined)  # fmt: skip
+                                  next_obs, active, masks, gamma)  # fmt: skip
     # A parameter with no gradient (w_hh with H = 1) takes no step, as in torch: its columns
     # are masked out (the mask is a constant of the compiled graph).
     g = torch.cat(
@@ -363,7 +345,6 @@ class DQNUpdate:
         else:
             self._step = _step_function(backend, kind)
         self.flat = FlatBuffers(online, target, optimizer) if backend == "flat" else None
-        self.combined = FLAT_COMBINED_FORWARD
         self.info = _describe(backend, self.compiled, compile_options, self.device)
 
     def select(self, indices: list[int]) -> None:
@@ -402,8 +383,7 @@ class DQNUpdate:
             flat = self.flat
             with torch.no_grad():
                 per_seed = self._step(flat.layout, flat.buf, flat.sq, obs_t, action_t, reward_t,
-                                      terminal_t, next_t, active_t, masks, *hyper,
-                                      self.combined)  # fmt: skip
+                                      terminal_t, next_t, active_t, masks, *hyper)  # fmt: skip
             return per_seed.cpu().numpy()
         names = tuple(self.online.names)
         params = [p.detach() for p in self.online.parameters()]
@@ -467,9 +447,10 @@ class DQNUpdate:
         arch = self.online.architecture
         with torch.no_grad():
             if self.flat is not None:
-                return _flat_grads(arch.forward, arch.backward, self.flat.layout, self.flat.buf,
-                                   obs_t, action_t, reward_t, terminal_t, next_t, active_t, masks,
-                                   self.gamma, self.combined)  # fmt: skip
+                flat = self.flat
+                return _flat_grads(arch.flat_forward, arch.backward, flat.layout, flat.buf, obs_t,
+                                   action_t, reward_t, terminal_t, next_t, active_t, masks,
+                                   self.gamma)  # fmt: skip
             names = tuple(self.online.names)
             params = [p.detach() for p in self.online.parameters()]
             tparams = [p.detach() for p in self.target.parameters()]
