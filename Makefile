@@ -120,7 +120,8 @@ stage2-grid: $(STAMP)
 # and the figures (the supplementary skip-sweep and checkpoint-curve are not included): both stage-1 regimes (paper methods), the ablations in the ideal task, the screen,
 # the chosen obstacle stage (6 methods), the stage-2 confirmatory grid, the ROBOTIS screen,
 # the conditions sweep. Resumable: rerun until done.
-# About 16 h on 2 cores before the stage-2 grid (docs/speed.md: the measured grid times).
+# About 16 h on 2 cores before the stage-2 grid, which took about 11 h (docs/speed.md: the
+# measured grid times).
 reproduce-all: $(STAMP)
 	$(MAKE) reproduce
 	$(MAKE) ablations
