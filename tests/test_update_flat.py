@@ -158,6 +158,9 @@ def test_flat_is_opt_in():
 
     assert "flat" not in backend_info("auto")
     assert backend_info("flat").startswith("flat-")
+    # The first flat step computed other bits and recorded 'flat-compiled' / 'flat-eager':
+    # its snapshots must not resume under this one (a resume compares the recorded paths).
+    assert not backend_info("flat").startswith(("flat-compiled", "flat-eager"))
 
 
 def test_the_cli_offers_every_update_path():

@@ -23,7 +23,7 @@ recurrent gradients are summed step by step instead of from a concatenated copy.
 differently again (sums in another order): tested against autograd at the level of one
 update on real batches of every method (tests/test_update_flat.py: gradients within 1e-5
 of each tensor's largest, parameters after the step within 1e-3 of the step's largest
-change). Its manifests say 'flat-...'.
+change). Its manifests say 'flat-r2-...' (``FLAT_REVISION``).
 
 All backends: a seed with ``active`` False, or whose loss is not finite, takes no step
 (parameters and squared-gradient averages untouched, bit for bit); its loss is still
@@ -102,9 +102,17 @@ def _resolve(backend: str, device) -> str:
     return backend
 
 
+FLAT_REVISION = 2
+"""What the flat step computes, in its recorded name ('flat-r2-...'): 1 (named 'flat-...') one
+forward over both networks and the GRU's rows window-major; 2 two forwards and the GRU's rows
+step-major. A resume under another revision is refused, as under another path."""
+
+
 def _describe(backend: str, compiled: bool, options: dict | None, device) -> str:
     device_type = torch.device(device).type
     if backend in ("fused", "flat"):
+        if backend == "flat":
+            backend = f"flat-r{FLAT_REVISION}"
         if compiled:
             options = default_compile_options(device_type) if options is None else options
             extra = "".join(f", {k}" for k, v in sorted(options.items()) if v is True)
