@@ -43,7 +43,7 @@ REPORT        ?= $(if $(filter paper_tables,$(TABLES)),$(if $(filter figures,$(F
 
 export PYTHONHASHSEED = 0
 
-.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles stage2-grid conditions skip-sweep checkpoint-curve figures test test-ranges unit smoke bench lint clean-venv
+.PHONY: venv reproduce reproduce-all ablations screen robotis-screen obstacles stage2-grid conditions skip-sweep checkpoint-curve figures status test test-ranges unit smoke bench lint clean-venv
 
 venv: $(STAMP)
 
@@ -170,6 +170,10 @@ checkpoint-curve: $(STAMP)
 	  $(call opt,--jobs,$(JOBS)) --update $(UPDATE) \
 	  --data $(DATA)/supplementary/$(CURVE_METHOD)_checkpoints
 	$(MAKE) figures
+
+# Where every grid under $(DATA) stands: runs done, episodes, wall time, time left (read-only).
+status: $(STAMP)
+	$(PY) -m repro status --data $(DATA)
 
 figures: $(STAMP)
 	$(PY) -m repro figures --data $(DATA) --figures $(FIGURES) --tables $(TABLES) \
