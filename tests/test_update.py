@@ -103,16 +103,16 @@ def test_fused_and_flat_gradients_match_autograd(network, seeds, history, dropou
     active[1:2] = False  # with 3 seeds one sits out: its gradient is zero in both
     masks = _masks(seeds) if dropout else None
     ref = DQNUpdate(online, target, optimizer, 0.99, "autograd")
-    fused = DQNUpdate(online, target, optimizer, 0.99, backend, compile=False)
+    other = DQNUpdate(online, target, optimizer, 0.99, backend, compile=False)
     loss_ref, g_ref = ref.gradients(*batch, active, masks)
-    loss_fused, g_fused = fused.gradients(*batch, active, masks)
-    torch.testing.assert_close(loss_fused, loss_ref, rtol=1e-6, atol=0)
+    loss_other, g_other = other.gradients(*batch, active, masks)
+    torch.testing.assert_close(loss_other, loss_ref, rtol=1e-6, atol=0)
     expected = set(online.names) - ({"w_hh"} if network == "gru" and history == 1 else set())
-    assert set(g_ref) == set(g_fused) == expected
+    assert set(g_ref) == set(g_other) == expected
     for name in expected:
         scale = g_ref[name].abs().max().item()
         assert scale > 0 or not active.all(), name
-        err = (g_fused[name] - g_ref[name]).abs().max().item()
+        err = (g_other[name] - g_ref[name]).abs().max().item()
         assert err <= 1e-5 * scale, f"{name}: max error {err:.3g}, scale {scale:.3g}"
 
 
