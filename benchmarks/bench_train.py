@@ -7,11 +7,23 @@ Run: make bench   (or .venv/bin/python -m pytest benchmarks --benchmark-enable -
 
 A figure is env steps per second including one gradient step per env step (Algorithm 1),
 action selection, replay sampling and logging: the real ``repro.train.train`` on a short
-run (episodes are short early on, which does not change the per-step cost). Lockstep
-figures are given per seed (seed-steps/s) and in total. Rates are per second of this
-process's CPU time (``time.process_time``; torch runs one thread, the env in-process), so
-that the ratios, measured side by side in interleaved rounds, survive a loaded machine.
+run (6 episodes, evaluated at the last; each seed's first ``learning_starts`` steps take no
+update). Lockstep figures are given per seed (seed-steps/s) and in total. Rates are per
+second of this process's CPU time (``time.process_time``; torch runs one thread, the env
+in-process), measured side by side in interleaved rounds, so that a loaded machine hits the
+compared figures alike; on this machine's shared cores CPU time still varies from round to
+round, so the training step's note gives each round's ratio.
 ``REPRO_BENCH_EPISODES`` shortens the runs (a smoke run of the benchmark code).
+
+Before a timed round, the compiled update is built (or loaded from the cache) for every
+group size the round can reach (seeds leave a group as they finish, and each new size is a
+compilation; a 1-episode warm-up run does not reach every size that learns).
+
+The lockstep figures (10 seeds against 5, and the grid projection) are not short real runs:
+there, groups shrink as their seeds finish and each seed's first ``learning_starts`` steps
+take no update, so a figure would mix group sizes and steps without an update in
+proportions that depend on the seeds' episode lengths. They time the loop's body
+(``_lockstep_group``) for a fixed group once every seed learns.
 """
 
 import itertools
@@ -25,16 +37,23 @@ import pandas as pd
 import pytest
 import torch
 
+from benchmarks.bench_update import _variant
 from benchmarks.conftest import FINAL, NOTES, RESULTS
+from repro import env as nav
+from repro.agents.dqn import DQNAgent
 from repro.config import METHODS, make_run_config
 from repro.grid import FIXED_MS, PER_SEED_MS, Job
 from repro.schema import ABLATION_METHODS, CONTROL_TIMESTEP, PAPER_METHODS
-from repro.train import train
+from repro.train import env_seed, train
 
 EPISODES = int(os.environ.get("REPRO_BENCH_EPISODES", "6"))
 ROUNDS = 3  # interleaved rounds of each side-by-side comparison; a figure is their median
+# The training step's rounds: on this shared machine one round's ratio ranged 1.22-1.82x
+STEP_ROUNDS = 5
 FAST_PATHS = ("auto", "flat")  # auto: the fused step where it compiles (the grids' path)
 _PER_STEP_MS: dict[tuple[str, int], float] = {}
+LOCKSTEP_SIZES = (2, 3, 5, 10)  # the group sizes of the stage-2 grid's choices (10, 5 and halves)
+LOCKSTEP_STEPS = 150  # lockstep steps per timed round
 # The stage-2 confirmatory grid: the loop's stage 2, the paper's methods with 10 seeds and the
 # ablations with 5, 3000 episodes each.
 STAGE2_TASK = {"profile": "ros_gazebo", "stage": 2}
@@ -56,8 +75,19 @@ def _room_to_recompile():
     config.recompile_limit = old
 
 
+def _warm_updates(method: str, update: str, seeds: int) -> None:
+    """Compile (or load from the cache) the update of every group size 1..seeds."""
+    torch.set_num_threads(1)
+    for n in range(1, seeds + 1):
+        _variant(method, update, n)()
+
+
 def _train_rate(
-    method: str, seeds: list[int], update: str = "autograd", episodes=EPISODES, task=None
+    method: str,
+    seeds: list[int],
+    update: str = "autograd",
+    episodes=EPISODES,
+    task=None,
 ):
     """Seed-steps per CPU second of a short real training run."""
     torch.set_num_threads(1)
@@ -78,15 +108,16 @@ def _train_rate(
     return steps / elapsed
 
 
-def _side_by_side(runs: dict) -> dict[str, float]:
-    """Median over ROUNDS interleaved rounds of each named zero-argument rate."""
+def _side_by_side(runs: dict, rounds: int = ROUNDS) -> tuple[dict, dict]:
+    """Each named zero-argument rate in ``rounds`` interleaved rounds: (the medians, every
+    round's figures)."""
     rates: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(ROUNDS):
+    for _ in range(rounds):
         for name, run in runs.items():
             rates[name].append(run())
     for name, values in rates.items():
         print(f"  {name:<24} " + " ".join(f"{v:8.1f}" for v in values) + "  seed-steps/CPU s")
-    return {name: float(np.median(values)) for name, values in rates.items()}
+    return {name: float(np.median(values)) for name, values in rates.items()}, rates
 
 
 @pytest.mark.parametrize("n_seeds", [1, 5])
@@ -150,20 +181,23 @@ def test_training_step_speedup(benchmark, method):
     5 seeds in lockstep, interleaved in one process (after a compile warm-up)."""
     seeds = list(range(5))
     for path in FAST_PATHS:
-        _train_rate(method, seeds, path, episodes=1)  # compile (or load the cache) first
+        _warm_updates(method, path, len(seeds))
 
     def rounds():
         runs = {p: (lambda p=p: _train_rate(method, seeds, p)) for p in ("autograd", *FAST_PATHS)}
-        return _side_by_side(runs)
+        return _side_by_side(runs, STEP_ROUNDS)
 
-    rates = benchmark.pedantic(rounds, rounds=1, iterations=1)
+    rates, every = benchmark.pedantic(rounds, rounds=1, iterations=1)
     fastest = max(FAST_PATHS, key=rates.__getitem__)
     _FASTEST[METHODS[method].network] = fastest
     ratio = rates[fastest] / rates["autograd"]
     for path in FAST_PATHS:
+        paired = np.divide(every[path], every["autograd"])  # each round's own ratio
         NOTES.append(
             f"training step ({method}, 5 seeds), update {path}: "
-            f"{rates[path] / rates['autograd']:.2f}x vs autograd"
+            f"{rates[path] / rates['autograd']:.2f}x vs autograd (each round's: "
+            + ", ".join(f"{r:.2f}" for r in paired)
+            + ")"
         )
     line = f"training step speedup vs reference ({method}, 5 seeds): {ratio:.2f}x"
     (FINAL if method == "dqn_gru" else NOTES).append(line)
@@ -174,20 +208,57 @@ def _fastest(method: str) -> str:
     return _FASTEST.get(METHODS[method].network, "auto")
 
 
-def _lockstep_ms(method: str, sizes=(5, 10)) -> dict[int, float]:
-    """Milliseconds (CPU) per lockstep step of ``method`` on the stage-2 loop with each
-    number of seeds, on its fastest path, interleaved rounds (medians)."""
+def _lockstep_group(method: str, n_seeds: int, update: str):
+    """A lockstep group of ``n_seeds`` seeds of ``method`` on the stage-2 loop, every seed
+    past ``learning_starts``; returns ``step()``, one pass of repro.train's loop body: act,
+    each env's step, observe (an ended episode restarts), one gradient step for every seed.
+    No logs, checkpoints or evaluations: what a lockstep step costs once every seed learns,
+    which short real runs cannot show (their groups shrink as seeds finish, and the first
+    ``learning_starts`` steps of each seed take no update)."""
+    torch.set_num_threads(1)
+    cfg = make_run_config(method, task=STAGE2_TASK)
+    seeds = list(range(n_seeds))
+    agent = DQNAgent(cfg.agent, seeds, nav.OBS_DIM, nav.NUM_ACTIONS, "cpu", update)
+    task = cfg.task
+    envs = [
+        nav.load(task.stage, seed=env_seed(s), time_limit=task.time_limit, **task.env_options())
+        for s in seeds
+    ]
+    for k, env in enumerate(envs):
+        agent.begin_episode(k, nav.flatten_observation(env.reset().observation))
+
+    def step():
+        actions, _ = agent.act()
+        for k, env in enumerate(envs):
+            ts = env.step(int(actions[k]))
+            terminal = ts.last() and ts.discount == 0.0
+            obs = nav.flatten_observation(ts.observation)
+            agent.observe(k, int(actions[k]), ts.reward, terminal, obs)
+            if ts.last():
+                agent.end_episode(k)
+                agent.begin_episode(k, nav.flatten_observation(env.reset().observation))
+        agent.learn()
+
+    for _ in range(cfg.agent.learning_starts + 20):
+        step()
+    return step
+
+
+def _lockstep_ms(method: str, sizes=LOCKSTEP_SIZES) -> dict[int, float]:
+    """CPU milliseconds per lockstep step of ``method`` on the stage-2 loop with each
+    number of seeds once every seed learns (``_lockstep_group``), on its fastest path: the
+    median of interleaved rounds of LOCKSTEP_STEPS steps, every group kept across rounds."""
     path = _fastest(method)
-    for n in sizes:
-        _train_rate(method, list(range(n)), path, episodes=1, task=STAGE2_TASK)  # compile
-    runs = {
-        f"{method} {n} seeds": (
-            lambda n=n: _train_rate(method, list(range(n)), path, task=STAGE2_TASK)
-        )
-        for n in sizes
-    }
-    print(f"\n{method}, stage-2 loop, update {path}:")
-    rates = _side_by_side(runs)
+    groups = {n: _lockstep_group(method, n, path) for n in sizes}
+
+    def timed(n):
+        start = time.process_time()
+        for _ in range(LOCKSTEP_STEPS):
+            groups[n]()
+        return LOCKSTEP_STEPS * n / (time.process_time() - start)
+
+    print(f"\n{method}, stage-2 loop, every seed learning, update {path}:")
+    rates, _ = _side_by_side({f"{method} {n} seeds": (lambda n=n: timed(n)) for n in sizes})
     out = {n: 1000.0 * n / rates[f"{method} {n} seeds"] for n in sizes}
     for n, ms in out.items():
         _PER_STEP_MS[(method, n, "stage2")] = ms
@@ -198,8 +269,8 @@ def test_lockstep_cost_10_vs_5_seeds(benchmark):
     ms = benchmark.pedantic(_lockstep_ms, args=("dqn_gru",), rounds=1, iterations=1)
     FINAL.append(f"lockstep cost 10 vs 5 seeds (dqn_gru): {ms[10] / ms[5]:.2f}x")
     NOTES.append(
-        f"  dqn_gru lockstep step, stage-2 loop, update {_fastest('dqn_gru')}: "
-        f"{ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
+        f"  dqn_gru lockstep step, stage-2 loop, every seed learning, update "
+        f"{_fastest('dqn_gru')}: {ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
     )
 
 
@@ -207,8 +278,8 @@ def test_mlp_lockstep_cost(benchmark):
     """The MLP's lockstep step on the stage-2 loop (the projection's other network)."""
     ms = benchmark.pedantic(_lockstep_ms, args=("dqn",), rounds=1, iterations=1)
     NOTES.append(
-        f"  dqn lockstep step, stage-2 loop, update {_fastest('dqn')}: "
-        f"{ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
+        f"  dqn lockstep step, stage-2 loop, every seed learning, update "
+        f"{_fastest('dqn')}: {ms[5]:.2f} ms (5 seeds), {ms[10]:.2f} ms (10 seeds), CPU time"
     )
 
 
@@ -242,27 +313,28 @@ def test_projection():
         ratio = RESULTS["train dqn, 1 seed"] / RESULTS["Stable-Baselines3 DQN, 1 seed"]
         NOTES.append(f"repro dqn / Stable-Baselines3 DQN (1 seed, same settings): {ratio:.2f}x")
     nets = {"gru": "dqn_gru", "mlp": "dqn"}
-    if not all((m, n, "stage2") in _PER_STEP_MS for m in nets.values() for n in (5, 10)):
+    if not all((m, n, "stage2") in _PER_STEP_MS for m in nets.values() for n in LOCKSTEP_SIZES):
         pytest.skip("needs the stage-2 lockstep figures")
-    # ms per lockstep step, linear in the seeds through the two measured sizes
-    fit = {}
-    for net, method in nets.items():
-        five, ten = _PER_STEP_MS[(method, 5, "stage2")], _PER_STEP_MS[(method, 10, "stage2")]
-        per_seed = (ten - five) / 5
-        fit[net] = (five - 5 * per_seed, per_seed)
 
-    def per_step_ms(net, seeds):
-        fixed, per_seed = fit[net]
-        return fixed + per_seed * seeds
+    def per_step_ms(net, seeds):  # measured at every group size the grid's choices use
+        return _PER_STEP_MS[(nets[net], seeds, "stage2")]
 
     hours = stage2_grid_hours(per_step_ms)
     FINAL.append(f"grid projection: {hours:.2f} h")
     NOTES.append(
         "projected stage-2 confirmatory grid (3 paper methods x 10 seeds + 3 ablations x 5, "
         f"3000 episodes at the time limit, 2 cores, fastest paths {dict(_FASTEST) or 'auto'}): "
-        f"{hours:.2f} h; measured cost model (ms per lockstep step, CPU time): "
-        + ", ".join(f"{net} {f:.2f} + {c:.2f} S" for net, (f, c) in fit.items())
+        f"{hours:.2f} h; measured ms per lockstep step (CPU time, every seed learning): "
+        + "; ".join(
+            f"{net} " + ", ".join(f"{per_step_ms(net, n):.2f} ({n})" for n in LOCKSTEP_SIZES)
+            for net in nets
+        )
     )
+
+    for net in nets:  # the line repro.grid's cost model takes (FIXED_MS + PER_SEED_MS * S)
+        measured = [per_step_ms(net, n) for n in LOCKSTEP_SIZES]
+        per_seed, fixed = np.polyfit(LOCKSTEP_SIZES, measured, 1)
+        NOTES.append(f"  {net} least-squares line: {fixed:.2f} + {per_seed:.2f} S ms")
 
     def grid_model(net, seeds):
         return Job(make_run_config(nets[net]), tuple(range(seeds))).cost()

@@ -28,10 +28,12 @@ from repro.config import SLURM_DEFAULTS, ConfigError, RunConfig
 from repro.runs import RunLock, check_run, is_finished, run_dir
 from repro.train import train
 
-# Milliseconds per env step of a lockstep group of S seeds, env included, measured on the
-# 2-core reference machine (make bench): FIXED[network] + PER_SEED[network] * S.
-FIXED_MS = {"mlp": 0.65, "gru": 1.3}
-PER_SEED_MS = {"mlp": 0.37, "gru": 1.25}
+# Milliseconds (CPU) per env step of a lockstep group of S seeds, env included:
+# FIXED[network] + PER_SEED[network] * S, the least-squares lines of `make bench` (groups of
+# 2, 3, 5 and 10 seeds, every seed learning, the loop's stage 2, the fastest update path;
+# the mean of three runs on 2 AMD EPYC cores, docs/speed.md).
+FIXED_MS = {"mlp": 0.7, "gru": 2.1}
+PER_SEED_MS = {"mlp": 0.9, "gru": 1.9}
 
 
 @dataclass(frozen=True)
