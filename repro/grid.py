@@ -30,7 +30,7 @@ from repro.train import train
 
 # Milliseconds (CPU) per env step of a lockstep group of S seeds, env included:
 # FIXED[network] + PER_SEED[network] * S, the least-squares lines of `make bench` (groups of
-# 2, 3, 5 and 10 seeds, every seed learning, the loop's stage 2, the fastest update path;
+# 2, 3, 5 and 10 seeds, every seed learning, the loop's stage 2, the fused or flat update;
 # the mean of three runs on 2 AMD EPYC cores, docs/speed.md).
 FIXED_MS = {"mlp": 0.7, "gru": 2.1}
 PER_SEED_MS = {"mlp": 0.9, "gru": 1.9}
