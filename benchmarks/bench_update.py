@@ -50,7 +50,7 @@ def _setup(method: str, seeds: int = SEEDS):
     """Networks, optimizer and one minibatch as DQNAgent builds them."""
     cfg = METHODS[method]
     gens = [torch.Generator().manual_seed(k) for k in range(seeds)]
-    online = StackedQNetwork(cfg.network, 26, 5, cfg.hidden, cfg.dropout, gens)
+    online = StackedQNetwork(cfg.network, 26, 5, cfg.hidden, cfg.dropout, gens, cfg.history)
     target = copy.deepcopy(online).requires_grad_(False)
     opt = StackedRMSprop(online.parameters(), cfg.learning_rate, cfg.rmsprop_rho, cfg.rmsprop_eps)
     rng = np.random.default_rng(0)
