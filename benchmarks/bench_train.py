@@ -44,7 +44,7 @@ from repro.agents.dqn import DQNAgent
 from repro.config import METHODS, make_run_config
 from repro.grid import FIXED_MS, PER_SEED_MS, Job
 from repro.schema import ABLATION_METHODS, CONTROL_TIMESTEP, PAPER_METHODS
-from repro.train import env_seed, train
+from repro.train import train, training_env
 
 EPISODES = int(os.environ.get("REPRO_BENCH_EPISODES", "6"))
 ROUNDS = 3  # interleaved rounds of each side-by-side comparison; a figure is their median
@@ -52,12 +52,15 @@ ROUNDS = 3  # interleaved rounds of each side-by-side comparison; a figure is th
 STEP_ROUNDS = 5
 FAST_PATHS = ("auto", "flat")  # auto: the fused step where it compiles (the grids' path)
 _PER_STEP_MS: dict[tuple[str, int], float] = {}
-LOCKSTEP_SIZES = (2, 3, 5, 10)  # the group sizes of the stage-2 grid's choices (10, 5 and halves)
-LOCKSTEP_STEPS = 150  # lockstep steps per timed round
 # The stage-2 confirmatory grid: the loop's stage 2, the paper's methods with 10 seeds and the
 # ablations with 5, 3000 episodes each.
 STAGE2_TASK = {"profile": "ros_gazebo", "stage": 2}
 STAGE2_SEEDS = {**{m: 10 for m in PAPER_METHODS}, **{m: 5 for m in ABLATION_METHODS}}
+# The group sizes of the grid's choices (stage2_grid_hours: each method whole or in halves)
+LOCKSTEP_SIZES = tuple(
+    sorted({k for n in STAGE2_SEEDS.values() for k in (n, n - n // 2, n // 2) if k > 0})
+)
+LOCKSTEP_STEPS = 150  # lockstep steps per timed round
 STAGE2_EPISODES = 3000
 
 
@@ -83,11 +86,7 @@ def _warm_updates(method: str, update: str, seeds: int) -> None:
 
 
 def _train_rate(
-    method: str,
-    seeds: list[int],
-    update: str = "autograd",
-    episodes=EPISODES,
-    task=None,
+    method: str, seeds: list[int], update: str = "autograd", episodes=EPISODES, task=None
 ):
     """Seed-steps per CPU second of a short real training run."""
     torch.set_num_threads(1)
@@ -219,11 +218,7 @@ def _lockstep_group(method: str, n_seeds: int, update: str):
     cfg = make_run_config(method, task=STAGE2_TASK)
     seeds = list(range(n_seeds))
     agent = DQNAgent(cfg.agent, seeds, nav.OBS_DIM, nav.NUM_ACTIONS, "cpu", update)
-    task = cfg.task
-    envs = [
-        nav.load(task.stage, seed=env_seed(s), time_limit=task.time_limit, **task.env_options())
-        for s in seeds
-    ]
+    envs = [training_env(cfg, s) for s in seeds]
     for k, env in enumerate(envs):
         agent.begin_episode(k, nav.flatten_observation(env.reset().observation))
 

@@ -34,6 +34,14 @@ def env_seed(seed: int) -> int:
     return int(np.random.SeedSequence([seed, ENV_STREAM]).generate_state(1)[0])
 
 
+def training_env(config: RunConfig, seed: int):
+    """The env seed ``seed`` of ``config`` trains in (its own stream, the config's task)."""
+    task = config.task
+    return nav.load(
+        task.stage, seed=env_seed(seed), time_limit=task.time_limit, **task.env_options()
+    )
+
+
 @dataclass
 class SeedRun:
     """One seed's run: its env, directory, logs so far and the current episode's sums."""
@@ -205,10 +213,7 @@ def _train(
 def _start_run(config: RunConfig, agent: DQNAgent, k: int, seed: int, directory: Path, cases):
     """Seed k's env and run state: resumed from its snapshot (its files checked against
     the snapshot's record, a lost evaluation recomputed from its checkpoint), or new."""
-    task = config.task
-    env = nav.load(
-        task.stage, seed=env_seed(seed), time_limit=task.time_limit, **task.env_options()
-    )
+    env = training_env(config, seed)
     run = SeedRun(seed=seed, dir=directory, env=env)
     if runs.has_snapshot(directory):
         state = runs.load_snapshot(directory, config, agent.replays[k], agent.update.info)
